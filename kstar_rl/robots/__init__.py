@@ -1,0 +1,19 @@
+"""Bimanual robots: descriptions, forward kinematics, the robot graph and PlaCo IK."""
+
+from kstar_rl.robots.assets import MissingRobotAssetsError
+from kstar_rl.robots.constants import ARMS, BasePose
+from kstar_rl.robots.description import Arm, BimanualRobot
+from kstar_rl.robots.kinematics import FKResult, Kinematics
+from kstar_rl.robots.registry import ROBOTS, make_robot
+
+__all__ = [
+    "ARMS",
+    "ROBOTS",
+    "Arm",
+    "BasePose",
+    "BimanualRobot",
+    "FKResult",
+    "Kinematics",
+    "MissingRobotAssetsError",
+    "make_robot",
+]

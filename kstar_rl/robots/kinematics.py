@@ -1,0 +1,110 @@
+"""`Kinematics`: batched, differentiable forward kinematics of a bimanual robot.
+
+pytorch-kinematics evaluates the robot's kinematic description (the same file PlaCo loads), so
+the policy's kinematic loss, the graph features and the IK all see one geometry. Gradients use
+pytorch-kinematics' analytical Jacobian backward.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import pytorch_kinematics as pk
+import torch
+
+from kstar_rl.robots.description import BimanualRobot
+
+
+class FKResult(NamedTuple):
+    """World-frame kinematics of both arms. Leading dimensions are those of the input."""
+
+    joint_positions: torch.Tensor  # [..., n_joints, 3]: each arm joint's origin
+    tcp_positions: torch.Tensor  # [..., 2, 3]: left, right TCP
+    tcp_rotations: torch.Tensor  # [..., 2, 3, 3]: TCP frame axes as columns
+
+    def tcp_quaternions(self) -> torch.Tensor:
+        """``[..., 2, 4]`` TCP orientations as unit quaternions (w, x, y, z) with w >= 0."""
+        quat = pk.matrix_to_quaternion(self.tcp_rotations)
+        return torch.where(quat[..., :1] < 0, -quat, quat)
+
+
+def load_chain(robot: BimanualRobot) -> pk.Chain:
+    """The robot's full kinematic chain (arms and fingers) from its description file."""
+    text = robot.description_path.read_text()
+    if robot.description_format == "urdf":
+        return pk.build_chain_from_urdf(text)
+    return pk.build_chain_from_mjcf(text)
+
+
+class Kinematics:
+    """Forward kinematics from arm joint angles ``[..., n_joints]`` (``robot.joint_names`` order).
+
+    Args:
+        robot: the bimanual robot.
+        dtype: ``torch.float32`` or ``torch.float64``.
+        device: any torch device.
+
+    Example:
+        >>> from kstar_rl.robots import Kinematics, make_robot
+        >>> robot = make_robot("panda")
+        >>> fk = Kinematics(robot)
+        >>> out = fk(torch.as_tensor(robot.home, dtype=torch.float32))
+        >>> out.joint_positions.shape, out.tcp_positions.shape
+        (torch.Size([14, 3]), torch.Size([2, 3]))
+    """
+
+    def __init__(
+        self,
+        robot: BimanualRobot,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str = "cpu",
+    ):
+        if dtype not in (torch.float32, torch.float64):
+            raise ValueError(f"dtype must be torch.float32 or torch.float64, got {dtype}")
+        self.robot = robot
+        self.dtype = dtype
+        self.device = torch.device(device)
+        self.chain = load_chain(robot).to(dtype=dtype, device=self.device)
+        chain_joints = self.chain.get_joint_parameter_names()
+        missing = [j for j in robot.joint_names if j not in chain_joints]
+        if missing:
+            raise ValueError(f"{robot.description_path.name} lacks joints {missing}")
+        self._n_chain_joints = len(chain_joints)
+        self._joint_index = torch.tensor(
+            [chain_joints.index(j) for j in robot.joint_names], device=self.device
+        )
+        frame_of_joint = {}
+        for frame in self.chain.get_frame_names(exclude_fixed=False):
+            joint = self.chain.find_frame(frame).joint
+            frame_of_joint[joint.name] = frame
+        joint_frames = [frame_of_joint[j] for j in robot.joint_names]
+        tcp_frames = [robot.arms[a].tcp_frame for a in robot.arm_names]
+        self._joint_frames = self._frame_indices(joint_frames)
+        self._tcp_frames = self._frame_indices(tcp_frames)
+
+    def _frame_indices(self, names: list[str]) -> torch.Tensor:
+        return torch.as_tensor(self.chain.get_frame_indices(*names), device=self.device).long()
+
+    def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None):
+        """A copy on another dtype/device (the chain is not a ``torch.nn.Module``)."""
+        return Kinematics(self.robot, dtype or self.dtype, device or self.device)
+
+    def __call__(self, joint_angles: torch.Tensor) -> FKResult:
+        q = torch.as_tensor(joint_angles, dtype=self.dtype, device=self.device)
+        n = self.robot.n_joints
+        if q.shape[-1:] != (n,):
+            raise ValueError(
+                f"joint angles must have shape [..., {n}] for {self.robot.name!r}, "
+                f"got {tuple(q.shape)}"
+            )
+        batch = q.shape[:-1]
+        q = q.reshape(-1, n)
+        full = q.new_zeros(q.shape[0], self._n_chain_joints).index_copy(1, self._joint_index, q)
+        transforms = self.chain.forward_kinematics_tensor(full)  # [frames, B, 4, 4]
+        joints = transforms[self._joint_frames, :, :3, 3].transpose(0, 1)
+        tcp = transforms[self._tcp_frames].transpose(0, 1)
+        return FKResult(
+            joints.reshape(*batch, n, 3),
+            tcp[..., :3, 3].reshape(*batch, 2, 3),
+            tcp[..., :3, :3].reshape(*batch, 2, 3, 3),
+        )

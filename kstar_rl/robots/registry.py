@@ -1,0 +1,22 @@
+"""Robots by name: ``make_robot("panda")``, ``make_robot("aloha")``."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from functools import cache
+
+from kstar_rl.robots.aloha import make_aloha
+from kstar_rl.robots.description import BimanualRobot
+from kstar_rl.robots.panda import make_panda
+
+ROBOTS: dict[str, Callable[[], BimanualRobot]] = {"panda": make_panda, "aloha": make_aloha}
+
+
+@cache
+def make_robot(name: str) -> BimanualRobot:
+    """The named robot (built once per process and shared: treat it as read-only)."""
+    try:
+        factory = ROBOTS[name]
+    except KeyError:
+        raise ValueError(f"unknown robot {name!r}; expected one of {sorted(ROBOTS)}") from None
+    return factory()
