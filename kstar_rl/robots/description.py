@@ -61,7 +61,9 @@ class BimanualRobot:
         workspace: np.ndarray,
     ):
         if description_format not in ("urdf", "mjcf"):
-            raise ValueError(f"description_format must be 'urdf' or 'mjcf', got {description_format!r}")
+            raise ValueError(
+                f"description_format must be 'urdf' or 'mjcf', got {description_format!r}"
+            )
         self.name = name
         self._build_spec = build_spec
         self.description_path = Path(description_path)
@@ -71,7 +73,9 @@ class BimanualRobot:
         self.arms: dict[str, Arm] = {}
         for arm in ARMS:
             joints, grippers = joints_under(model, arm_roots[arm])
-            self.arms[arm] = Arm(arm, joints, grippers, tcp_frames[arm], arm_roots[arm], base_poses[arm])
+            self.arms[arm] = Arm(
+                arm, joints, grippers, tcp_frames[arm], arm_roots[arm], base_poses[arm]
+            )
         missing = [j for j in self.joint_names if j not in home]
         if missing:
             raise ValueError(f"home posture of {name!r} lacks joints {missing}")

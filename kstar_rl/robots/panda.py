@@ -69,9 +69,7 @@ def _home() -> dict[str, float]:
 def _mujoco_arm_spec(assets: dict[str, bytes]) -> mujoco.MjSpec:
     urdf = copy.deepcopy(_arm_urdf())
     extension = ET.SubElement(urdf, "mujoco")
-    ET.SubElement(
-        extension, "compiler", strippath="true", fusestatic="false", discardvisual="true"
-    )
+    ET.SubElement(extension, "compiler", strippath="true", fusestatic="false", discardvisual="true")
     return mujoco.MjSpec.from_string(ET.tostring(urdf, encoding="unicode"), assets=assets)
 
 

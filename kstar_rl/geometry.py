@@ -1,0 +1,71 @@
+"""Pose conventions and conversions shared by every layer.
+
+Quaternions are (w, x, y, z), scalar first, as in MuJoCo and pytorch-kinematics, and are
+canonicalised to w >= 0 where the library produces them. Rotation matrices hold the frame's axes
+as columns.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+QUATERNION_NORM_EPS = 1e-6
+
+
+def as_position(value, name: str = "position") -> np.ndarray:
+    """A finite 3-vector, or a ``ValueError`` that names ``name`` and the bad value."""
+    p = np.asarray(value, dtype=np.float64)
+    if p.shape != (3,):
+        raise ValueError(f"{name} must have shape (3,), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} must be finite, got {p.tolist()}")
+    return p
+
+
+def as_unit_quaternion(value, name: str = "quaternion") -> np.ndarray:
+    """A (w, x, y, z) quaternion normalised to unit length; zero or non-finite raises."""
+    q = np.asarray(value, dtype=np.float64)
+    if q.shape != (4,):
+        raise ValueError(f"{name} must have shape (4,) as (w, x, y, z), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError(f"{name} must be finite, got {q.tolist()}")
+    norm = float(np.linalg.norm(q))
+    if norm < QUATERNION_NORM_EPS:
+        raise ValueError(f"{name} has norm {norm:.3g}; a rotation needs a non-zero quaternion")
+    return q / norm
+
+
+def quaternion_to_matrix(quaternion: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix of a unit (w, x, y, z) quaternion."""
+    out = np.empty(9)
+    mujoco.mju_quat2Mat(out, np.asarray(quaternion, dtype=np.float64))
+    return out.reshape(3, 3)
+
+
+def matrix_to_quaternion(rotation: np.ndarray) -> np.ndarray:
+    """Unit (w, x, y, z) quaternion with w >= 0 of a 3x3 rotation matrix."""
+    out = np.empty(4)
+    mujoco.mju_mat2Quat(out, np.ascontiguousarray(rotation, dtype=np.float64).reshape(9))
+    return -out if out[0] < 0 else out
+
+
+def pose_matrix(position: np.ndarray, quaternion: np.ndarray) -> np.ndarray:
+    """4x4 homogeneous transform from a position and a unit quaternion."""
+    transform = np.eye(4)
+    transform[:3, :3] = quaternion_to_matrix(quaternion)
+    transform[:3, 3] = position
+    return transform
+
+
+def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angle (rad) of the rotation between ``[..., 3, 3]`` matrices ``a`` and ``b``.
+
+    Uses atan2(|skew|, cos) rather than arccos of the trace, which loses precision near zero.
+    """
+    r = np.swapaxes(a, -1, -2) @ b
+    cos = (np.trace(r, axis1=-2, axis2=-1) - 1) / 2
+    skew = np.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
+    )
+    return np.arctan2(np.linalg.norm(skew, axis=-1) / 2, cos)
