@@ -37,18 +37,22 @@ class IKConfig:
         stall_iterations: stop an attempt when the residual has not shrunk by ``stall_ratio``
             over this many iterations.
         stall_ratio: see ``stall_iterations``.
+        polish_factor: within this multiple of both tolerances an attempt is never stopped for
+            stalling (final convergence near singular or limit configurations is slow), only
+            by ``max_iterations``.
         seed: seed of the restart generator (solves are deterministic for equal inputs).
     """
 
     position_tolerance: float = 1e-3
     orientation_tolerance: float = 1e-2
     max_iterations: int = 60
-    restarts: int = 30
+    restarts: int = 60
     regularization: float = 1e-3
     orientation_weight: float = 1.0
     posture_weight: float = 1e-4
     stall_iterations: int = 5
     stall_ratio: float = 0.9
+    polish_factor: float = 10.0
     seed: int = 0
 
     def __post_init__(self):
@@ -139,11 +143,9 @@ class BimanualIK:
         posture = solver.add_joints_task()
         posture.configure(f"{arm}_posture", "soft", 0.0)
         solver.add_regularization_task(cfg.regularization)
-        self._solvers[arm], self._frame_tasks[arm], self._posture_tasks[arm] = (
-            solver,
-            frame,
-            posture,
-        )
+        self._solvers[arm] = solver
+        self._frame_tasks[arm] = frame
+        self._posture_tasks[arm] = posture
 
     # -- public ----------------------------------------------------------------------------
     def solve(
@@ -243,21 +245,27 @@ class BimanualIK:
         wrapper.update_kinematics()
         history = []
         pe = oe = np.inf
-        for it in range(1, cfg.max_iterations + 1):
+        iterations = 0
+        while iterations < cfg.max_iterations:
+            iterations += 1
             solver.solve(True)
             wrapper.update_kinematics()
             pe, oe = _pose_error(wrapper.get_T_world_frame(tcp), target)
             if pe <= cfg.position_tolerance and oe <= cfg.orientation_tolerance:
                 break
             history.append(pe + oe)
+            close = pe <= cfg.polish_factor * cfg.position_tolerance and (
+                oe <= cfg.polish_factor * cfg.orientation_tolerance
+            )
             if (
-                len(history) > cfg.stall_iterations
+                not close
+                and len(history) > cfg.stall_iterations
                 and history[-1] > cfg.stall_ratio * history[-1 - cfg.stall_iterations]
             ):
                 break
         q = np.array([wrapper.get_joint(name) for name in names])
         ok = pe <= cfg.position_tolerance and oe <= cfg.orientation_tolerance
-        return q, ok, pe, oe, it
+        return q, ok, pe, oe, iterations
 
 
 def _pose_error(current: np.ndarray, target: np.ndarray) -> tuple[float, float]:

@@ -19,8 +19,8 @@ import numpy as np
 from kstar_rl.robots.assets import panda_description_dir, write_cached
 from kstar_rl.robots.constants import (
     ARMS,
-    PANDA_ARM_KP,
     PANDA_ARM_ARMATURE,
+    PANDA_ARM_KP,
     PANDA_ARM_KV,
     PANDA_BASE_POSES,
     PANDA_FINGER_KP,
