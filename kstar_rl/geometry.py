@@ -13,23 +13,23 @@ import numpy as np
 QUATERNION_NORM_EPS = 1e-6
 
 
+def _finite_vector(value, size: int, name: str, layout: str = "") -> np.ndarray:
+    v = np.asarray(value, dtype=np.float64)
+    if v.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},){layout}, got {v.shape}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{name} must be finite, got {v.tolist()}")
+    return v
+
+
 def as_position(value, name: str = "position") -> np.ndarray:
     """A finite 3-vector, or a ``ValueError`` that names ``name`` and the bad value."""
-    p = np.asarray(value, dtype=np.float64)
-    if p.shape != (3,):
-        raise ValueError(f"{name} must have shape (3,), got {p.shape}")
-    if not np.all(np.isfinite(p)):
-        raise ValueError(f"{name} must be finite, got {p.tolist()}")
-    return p
+    return _finite_vector(value, 3, name)
 
 
 def as_unit_quaternion(value, name: str = "quaternion") -> np.ndarray:
     """A (w, x, y, z) quaternion normalised to unit length; zero or non-finite raises."""
-    q = np.asarray(value, dtype=np.float64)
-    if q.shape != (4,):
-        raise ValueError(f"{name} must have shape (4,) as (w, x, y, z), got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise ValueError(f"{name} must be finite, got {q.tolist()}")
+    q = _finite_vector(value, 4, name, " as (w, x, y, z)")
     norm = float(np.linalg.norm(q))
     if norm < QUATERNION_NORM_EPS:
         raise ValueError(f"{name} has norm {norm:.3g}; a rotation needs a non-zero quaternion")
