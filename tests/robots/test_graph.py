@@ -1,5 +1,7 @@
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from kstar_rl.robots import Kinematics, RobotGraph
 
@@ -107,3 +109,23 @@ def test_bad_inputs(panda):
         RobotGraph(panda, history=-1)
     with pytest.raises(ValueError, match="joint positions must have shape"):
         RobotGraph(panda).node_features(torch.zeros(2, 14, 3))
+
+
+@given(
+    shift=st.tuples(*[st.floats(-0.5, 0.5)] * 3),
+    seed=st.integers(0, 2**16),
+)
+@settings(max_examples=25, deadline=None)
+def test_distances_invariant_to_translation(panda, shift, seed):
+    """Moving every joint by the same vector changes positions, never distances or arm labels."""
+    graph = RobotGraph(panda, history=1)
+    positions = torch.rand(
+        2, 14, 3, generator=torch.Generator().manual_seed(seed), dtype=torch.float64
+    )
+    moved = positions + torch.tensor(shift, dtype=torch.float64)
+    a, b = graph.node_features(positions), graph.node_features(moved)
+    assert torch.allclose(a[:, 3:], b[:, 3:], atol=1e-9)
+    lo, hi = torch.as_tensor(panda.workspace)
+    assert torch.allclose(
+        b[:, :3] - a[:, :3], 2 * torch.tensor(shift, dtype=torch.float64) / (hi - lo)
+    )
