@@ -69,3 +69,32 @@ def rotation_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
     )
     return np.arctan2(np.linalg.norm(skew, axis=-1) / 2, cos)
+
+
+def look_at_quaternion(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Orientation (w, x, y, z) of a MuJoCo camera at ``eye`` looking at ``target``.
+
+    MuJoCo cameras look along their -z axis with +y up in the image.
+    """
+    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
+    forward = target - eye
+    forward /= np.linalg.norm(forward)
+    right = np.cross(forward, up)
+    if np.linalg.norm(right) < 1e-9:  # looking straight along ``up``: pick any right
+        right = np.cross(forward, [1.0, 0.0, 0.0])
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    return matrix_to_quaternion(np.stack([right, true_up, -forward], axis=1))
+
+
+def frame_from_axes(approach, fingers) -> np.ndarray:
+    """Rotation whose z axis is ``approach`` and y axis ``fingers`` (made orthogonal to it).
+
+    The TCP convention of the Panda hand: z points out of the fingers, y along their travel.
+    """
+    z = np.asarray(approach, dtype=np.float64)
+    z = z / np.linalg.norm(z)
+    y = np.asarray(fingers, dtype=np.float64)
+    y = y - np.dot(y, z) * z
+    y /= np.linalg.norm(y)
+    return np.stack([np.cross(y, z), y, z], axis=1)

@@ -40,7 +40,7 @@ class IKConfig:
         polish_factor: within this multiple of both tolerances an attempt is never stopped for
             stalling (final convergence near singular or limit configurations is slow), only
             by ``max_iterations``.
-        seed: seed of the restart generator (solves are deterministic for equal inputs).
+        seed: seed of the restart generator, fresh for every solve (equal inputs, equal result).
     """
 
     position_tolerance: float = 1e-3
@@ -126,7 +126,6 @@ class BimanualIK:
         self._solvers, self._frame_tasks, self._posture_tasks = {}, {}, {}
         for arm in robot.arm_names:
             self._build_arm_solver(arm)
-        self._rng = np.random.default_rng(self.config.seed)
 
     def _build_arm_solver(self, arm: str) -> None:
         cfg, robot = self.config, self.robot
@@ -227,8 +226,10 @@ class BimanualIK:
             posture_task.configure(f"{arm}_posture", "soft", 0.0)
         best = None
         total = 0
+        # A fresh generator per solve: the result depends on the inputs only, not on history.
+        rng = np.random.default_rng(cfg.seed)
         for attempt in range(cfg.restarts + 1):
-            q0 = np.clip(start, lo, hi) if attempt == 0 else self._rng.uniform(lo, hi)
+            q0 = np.clip(start, lo, hi) if attempt == 0 else rng.uniform(lo, hi)
             q, ok, pe, oe, its = self._iterate(arm, names, q0, target)
             total += its
             if best is None or pe + oe < best[2] + best[3]:

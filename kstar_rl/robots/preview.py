@@ -9,6 +9,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from kstar_rl.geometry import look_at_quaternion
 from kstar_rl.robots.description import BimanualRobot
 
 ROBOT_RGBA = (0.85, 0.85, 0.88, 1.0)
@@ -35,14 +36,9 @@ def preview_spec(robot: BimanualRobot) -> mujoco.MjSpec:
     lo, hi = robot.workspace
     look_at = (lo + hi) / 2
     eye = look_at + np.array([1.6, -1.1, 0.7]) * np.linalg.norm(hi - lo) / 1.7
-    forward = (look_at - eye) / np.linalg.norm(look_at - eye)
-    right = np.cross(forward, [0, 0, 1])
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
-    rotation = np.stack([right, up, -forward], axis=1)  # camera looks along its -z
-    quat = np.empty(4)
-    mujoco.mju_mat2Quat(quat, rotation.reshape(9))
-    spec.worldbody.add_camera(name="preview", pos=eye, quat=quat, fovy=45)
+    spec.worldbody.add_camera(
+        name="preview", pos=eye, quat=look_at_quaternion(eye, look_at), fovy=45
+    )
     return spec
 
 

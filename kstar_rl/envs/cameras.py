@@ -1,0 +1,103 @@
+"""Offscreen RGB, depth and world-frame point clouds for a subset of the scene's cameras.
+
+One `mujoco.Renderer` serves every camera; nothing is created or rendered when no camera is
+asked for. Depth is metric (m along the camera axis); points are in the world frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from kstar_rl.envs.scene import CAMERAS
+
+MODALITIES = ("rgb", "depth", "points")
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Which cameras and what of them to render.
+
+    Attributes:
+        names: any subset of the six scene cameras.
+        height, width: image size in pixels.
+        rgb, depth, points: which modalities to return (points need depth).
+    """
+
+    names: tuple[str, ...] = ()
+    height: int = 128
+    width: int = 128
+    rgb: bool = True
+    depth: bool = False
+    points: bool = False
+
+    def __post_init__(self):
+        unknown = [n for n in self.names if n not in CAMERAS]
+        if unknown:
+            raise ValueError(f"unknown camera(s) {unknown}; expected a subset of {CAMERAS}")
+        if len(set(self.names)) != len(self.names):
+            raise ValueError(f"camera names repeat: {self.names}")
+        if self.height < 1 or self.width < 1:
+            raise ValueError(f"image size must be positive, got {self.height}x{self.width}")
+        if self.names and not (self.rgb or self.depth or self.points):
+            raise ValueError("cameras are requested but no modality (rgb, depth, points) is on")
+
+    @property
+    def modalities(self) -> tuple[str, ...]:
+        return tuple(m for m in MODALITIES if getattr(self, m))
+
+
+class CameraRig:
+    """Renders the configured cameras of a compiled scene."""
+
+    def __init__(self, model: mujoco.MjModel, config: CameraConfig):
+        self.config = config
+        self.model = model
+        self._renderer = None
+        self._ids = {name: model.camera(name).id for name in config.names}
+        if config.names:
+            self._renderer = mujoco.Renderer(model, height=config.height, width=config.width)
+            self._rays = {name: self._camera_rays(name) for name in config.names}
+
+    def _camera_rays(self, name: str) -> np.ndarray:
+        """Per pixel, the camera-frame direction scaled so that its -z component is 1."""
+        h, w = self.config.height, self.config.width
+        fovy = np.deg2rad(self.model.cam_fovy[self._ids[name]])
+        focal = (h / 2) / np.tan(fovy / 2)
+        u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+        x = (u - w / 2) / focal
+        y = -(v - h / 2) / focal
+        return np.stack([x, y, -np.ones_like(x)], axis=-1)
+
+    def render(self, data: mujoco.MjData) -> dict[str, dict[str, np.ndarray]]:
+        """``{modality: {camera: array}}``: rgb uint8 [H, W, 3], depth float32 [H, W],
+        points float32 [H, W, 3] (world frame)."""
+        out: dict[str, dict[str, np.ndarray]] = {m: {} for m in self.config.modalities}
+        if self._renderer is None:
+            return out
+        renderer = self._renderer
+        for name in self.config.names:
+            renderer.update_scene(data, camera=name)
+            if self.config.rgb:
+                out["rgb"][name] = renderer.render().copy()
+            if self.config.depth or self.config.points:
+                renderer.enable_depth_rendering()
+                depth = renderer.render().astype(np.float32)
+                renderer.disable_depth_rendering()
+                if self.config.depth:
+                    out["depth"][name] = depth
+                if self.config.points:
+                    cam = self._ids[name]
+                    rotation = data.cam_xmat[cam].reshape(3, 3)
+                    local = self._rays[name] * depth[..., None]
+                    out["points"][name] = (local @ rotation.T + data.cam_xpos[cam]).astype(
+                        np.float32
+                    )
+        return out
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

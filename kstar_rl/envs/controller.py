@@ -1,0 +1,187 @@
+"""`KeyframeController`: execute one keyframe (a TCP pose and gripper state per arm).
+
+Sequence per keyframe: PlaCo IK from the current joints (optionally pulled toward a posture) ->
+a minimum-jerk joint-space motion tracked by the MuJoCo position servos -> gripper motion ->
+settle. An arm whose target has no IK solution holds still and is reported. Every control step
+(``control_dt``) a callback may record the state or stop the motion early (task success).
+
+Joint space was chosen over Cartesian interpolation: one IK solve per keyframe instead of one
+per control step, and the motion never passes through an unreachable intermediate pose.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from kstar_rl.envs.scene import geom_groups
+from kstar_rl.robots import BimanualIK, BimanualRobot, IKConfig
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Timing and limits of keyframe execution.
+
+    Attributes:
+        control_dt: control period (s): servo targets update and callbacks run at this rate.
+        max_joint_speed: peak joint speed of a motion (rad/s); sets each motion's duration.
+        min_motion_time, max_motion_time: bounds on one arm motion (s).
+        gripper_time: time given to an opening/closing gripper (s).
+        settle_time: time after the motion before the step ends (s).
+        ik: IK settings (few restarts: solutions far from the current joints make big swings).
+    """
+
+    control_dt: float = 0.02
+    max_joint_speed: float = 1.2
+    min_motion_time: float = 0.3
+    max_motion_time: float = 4.0
+    gripper_time: float = 0.5
+    settle_time: float = 0.2
+    ik: IKConfig = field(default_factory=lambda: IKConfig(restarts=20))
+
+
+@dataclass
+class ExecutionReport:
+    """What happened during one keyframe (or dense) step."""
+
+    ik_failure: np.ndarray  # [2] bool, per arm
+    physics_steps: int = 0
+    control_steps: int = 0
+    stopped_early: bool = False
+    self_collision: bool = False  # any contact between the two arms
+    table_collision: bool = False  # any contact between an arm and the table
+
+
+def minimum_jerk(t: np.ndarray | float) -> np.ndarray | float:
+    """Minimum-jerk phase s(t) for t in [0, 1]: zero velocity and acceleration at both ends."""
+    t = np.clip(t, 0.0, 1.0)
+    return t**3 * (10 - 15 * t + 6 * t**2)
+
+
+class KeyframeController:
+    """Drives the robots of a compiled scene through keyframes or dense joint targets."""
+
+    def __init__(
+        self,
+        robot: BimanualRobot,
+        model: mujoco.MjModel,
+        data: mujoco.MjData,
+        config: ControllerConfig | None = None,
+    ):
+        self.robot, self.model, self.data = robot, model, data
+        self.config = config or ControllerConfig()
+        self.ik = BimanualIK(robot, self.config.ik)
+        self.substeps = max(1, round(self.config.control_dt / model.opt.timestep))
+        actuator_of_joint = {int(model.actuator_trnid[i, 0]): i for i in range(model.nu)}
+        joint_ids = [model.joint(j).id for j in robot.joint_names]
+        self.qpos_index = model.jnt_qposadr[joint_ids]
+        self.qvel_index = model.jnt_dofadr[joint_ids]
+        self.arm_actuators = np.array([actuator_of_joint[j] for j in joint_ids])
+        self.finger_actuators, self.finger_qpos = {}, {}
+        for arm in robot.arm_names:
+            ids = [model.joint(j).id for j in robot.arms[arm].gripper_joint_names]
+            self.finger_actuators[arm] = np.array([actuator_of_joint[j] for j in ids])
+            self.finger_qpos[arm] = model.jnt_qposadr[ids]
+        self.groups = geom_groups(model, robot)
+
+    # -- state -----------------------------------------------------------------------------
+    def joint_positions(self) -> np.ndarray:
+        return self.data.qpos[self.qpos_index].copy()
+
+    def joint_velocities(self) -> np.ndarray:
+        return self.data.qvel[self.qvel_index].copy()
+
+    def gripper_openings(self) -> np.ndarray:
+        """[2] measured opening fraction (0 closed, 1 open), mean over the fingers."""
+        out = []
+        for arm in self.robot.arm_names:
+            closed, opened = self.robot.gripper_range(arm)
+            q = self.data.qpos[self.finger_qpos[arm]]
+            out.append(float(np.mean((q - closed) / (opened - closed))))
+        return np.clip(np.array(out), 0.0, 1.0)
+
+    def hold(self, joints: np.ndarray | None = None, openings=None) -> None:
+        """Set servo targets to ``joints`` (default: current) and gripper ``openings``."""
+        self.data.ctrl[self.arm_actuators] = self.joint_positions() if joints is None else joints
+        if openings is not None:
+            self.set_grippers(openings)
+
+    def set_grippers(self, openings) -> None:
+        for arm, opening in zip(self.robot.arm_names, openings, strict=True):
+            targets = self.robot.gripper_positions(arm, float(opening))
+            self.data.ctrl[self.finger_actuators[arm]] = targets
+
+    # -- execution -------------------------------------------------------------------------
+    def execute_keyframe(
+        self,
+        targets: Mapping[str, tuple[np.ndarray, np.ndarray]],
+        openings: np.ndarray,
+        posture: np.ndarray | None = None,
+        on_control_step: Callable[[], bool] | None = None,
+    ) -> ExecutionReport:
+        """Move to the TCP ``targets`` (arm -> (position, unit quaternion)), then set the
+        grippers to ``openings`` [2] and settle. ``on_control_step`` returning True stops."""
+        cfg = self.config
+        start = self.joint_positions()
+        result = self.ik.solve(targets, start, posture=posture)
+        report = ExecutionReport(ik_failure=~result.success)
+        goal = result.joints  # failed arms keep their current joints
+        duration = 1.875 * float(np.max(np.abs(goal - start))) / cfg.max_joint_speed
+        duration = float(np.clip(duration, cfg.min_motion_time, cfg.max_motion_time))
+        phases = [
+            ("arm", duration),
+            ("gripper", cfg.gripper_time),
+            ("settle", cfg.settle_time),
+        ]
+        dt = self.model.opt.timestep
+        for phase, length in phases:
+            if phase == "gripper":
+                self.set_grippers(openings)
+            steps = max(1, round(length / dt))
+            for i in range(1, steps + 1):
+                if phase == "arm":
+                    self.data.ctrl[self.arm_actuators] = start + minimum_jerk(i / steps) * (
+                        goal - start
+                    )
+                if self._physics_step(report, on_control_step):
+                    report.stopped_early = True
+                    return report
+        return report
+
+    def execute_joints(
+        self,
+        joints: np.ndarray,
+        openings: np.ndarray,
+        on_control_step: Callable[[], bool] | None = None,
+    ) -> ExecutionReport:
+        """One control step toward dense joint targets [n_joints] and gripper openings [2]."""
+        report = ExecutionReport(ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool))
+        self.hold(joints, openings)
+        for _ in range(self.substeps):
+            if self._physics_step(report, on_control_step):
+                report.stopped_early = True
+                break
+        return report
+
+    def _physics_step(self, report: ExecutionReport, on_control_step) -> bool:
+        mujoco.mj_step(self.model, self.data)
+        report.physics_steps += 1
+        if report.physics_steps % self.substeps:
+            return False
+        report.control_steps += 1
+        self._check_contacts(report)
+        return bool(on_control_step and on_control_step())
+
+    def _check_contacts(self, report: ExecutionReport) -> None:
+        n = self.data.ncon
+        if n == 0:
+            return
+        a = self.groups[self.data.contact.geom1[:n]]
+        b = self.groups[self.data.contact.geom2[:n]]
+        arm_arm = ((a == 1) & (b == 2)) | ((a == 2) & (b == 1))
+        arm_table = ((a == 3) & (b > 0) & (b < 3)) | ((b == 3) & (a > 0) & (a < 3))
+        report.self_collision |= bool(arm_arm.any())
+        report.table_collision |= bool(arm_table.any())

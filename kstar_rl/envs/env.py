@@ -1,0 +1,304 @@
+"""`BimanualEnv`: the gymnasium environment shared by every task.
+
+Action (``action_mode="keyframe"``, the policy's unit): one keyframe, 8 numbers per arm
+(left then right): TCP position (world, m), TCP orientation as a (w, x, y, z) quaternion, and
+gripper opening (>= 0.5 open, < 0.5 closed). Positions outside the robot's workspace are clipped
+to it and ``info["action_clipped"]`` says so; quaternions are normalised (zero raises); NaN or
+a wrong shape raises ``ValueError``. ``action_mode="joint"``: dense control, one control step
+per action: arm joint targets (clipped to the limits) then two gripper openings in [0, 1].
+
+Observation (numpy): ``joint_pos``, ``joint_vel`` [n_joints], ``gripper`` [2] (measured opening),
+``tcp_pose`` [2, 7] (position + quaternion), ``object_state`` [n_objects, 7], and for requested
+cameras ``rgb``/``depth``/``points`` dictionaries keyed by camera name.
+
+``info``: ``success``, ``ik_failure`` [2], ``self_collision`` (arm-arm contact during the step),
+``table_collision`` (arm-table contact), ``physics_steps``, ``action_clipped``. Contacts are
+sampled every control step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium import spaces
+
+from kstar_rl.envs.cameras import CameraConfig, CameraRig
+from kstar_rl.envs.controller import ControllerConfig, ExecutionReport, KeyframeController
+from kstar_rl.envs.scene import SCENES, build_scene
+from kstar_rl.envs.task import Task
+from kstar_rl.envs.tasks import make_task
+from kstar_rl.geometry import as_unit_quaternion, matrix_to_quaternion
+from kstar_rl.robots import make_robot
+
+ACTION_MODES = ("keyframe", "joint")
+KEYFRAME_ARM_DIM = 8  # xyz, quaternion (w, x, y, z), gripper
+SETTLE_ON_RESET = 0.2  # s of physics after placing objects, so they rest on the table
+
+
+class BimanualEnv(gym.Env):
+    """A bimanual MuJoCo manipulation task.
+
+    Args:
+        task: a task name (``"lift_ball"``) or a `Task` instance.
+        action_mode: ``"keyframe"`` (default) or ``"joint"``.
+        cameras: camera names to render each step (default none: nothing is rendered), or a
+            `CameraConfig` for size and modalities.
+        image_size: square image size when ``cameras`` is a list of names.
+        depth, points: also return depth maps / world-frame point clouds for those cameras.
+        max_episode_steps: episode limit in actions (default: the task's keyframe limit, 25;
+            in joint mode 50 x that, i.e. control steps).
+        controller: keyframe execution settings.
+        shadows, multisampling: rendering quality (off by default, for speed).
+        render_mode: ``"rgb_array"`` renders the front camera in ``render()``.
+        record: keep the dense trajectory (every control step) for demonstrations.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        task: str | Task,
+        action_mode: str = "keyframe",
+        cameras: Sequence[str] | CameraConfig = (),
+        image_size: int = 128,
+        depth: bool = False,
+        points: bool = False,
+        max_episode_steps: int | None = None,
+        controller: ControllerConfig | None = None,
+        shadows: bool = False,
+        multisampling: int = 0,
+        render_mode: str | None = None,
+        record: bool = False,
+    ):
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.task = make_task(task) if isinstance(task, str) else task
+        self.robot = make_robot(self.task.robot)
+        self.action_mode = action_mode
+        self.render_mode = render_mode
+        self.record = record
+        if isinstance(cameras, CameraConfig):
+            self.camera_config = cameras
+        else:
+            self.camera_config = CameraConfig(
+                tuple(cameras), image_size, image_size, True, depth, points
+            )
+        scene = dataclasses.replace(
+            SCENES[self.task.robot], shadows=shadows, multisampling=multisampling
+        )
+        resolution = max(self.camera_config.height, self.camera_config.width, image_size)
+        spec = build_scene(self.robot, scene, resolution)
+        self.task.setup(spec, scene)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.task.bind(self.model)
+        self.controller = KeyframeController(self.robot, self.model, self.data, controller)
+        self.cameras = CameraRig(self.model, self.camera_config)
+        self._render_rig = None
+        if max_episode_steps is None:
+            max_episode_steps = self.task.max_keyframe_steps
+            if action_mode == "joint":
+                max_episode_steps *= 50
+        self.max_episode_steps = int(max_episode_steps)
+        self._tcp_sites = [self.model.site(f"{a}_tcp").id for a in self.robot.arm_names]
+        self.action_space = self._make_action_space()
+        self.observation_space = self._make_observation_space()
+        self._steps = 0
+        self.trajectory: list[dict[str, np.ndarray]] = []
+        self.keyframe_ends: list[int] = []
+        self._gripper_command = np.ones(len(self.robot.arm_names))
+
+    # -- spaces ----------------------------------------------------------------------------
+    def _make_action_space(self) -> spaces.Box:
+        n_arms = len(self.robot.arm_names)
+        if self.action_mode == "joint":
+            lo, hi = self.robot.joint_limits.T
+            low = np.concatenate([lo, np.zeros(n_arms)])
+            high = np.concatenate([hi, np.ones(n_arms)])
+        else:
+            ws_lo, ws_hi = self.robot.workspace
+            low = np.tile(np.concatenate([ws_lo, -np.ones(4), [0.0]]), n_arms)
+            high = np.tile(np.concatenate([ws_hi, np.ones(4), [1.0]]), n_arms)
+        return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+    def _make_observation_space(self) -> spaces.Dict:
+        n, n_arms = self.robot.n_joints, len(self.robot.arm_names)
+        n_objects = len(self.task.object_bodies)
+
+        def box(shape, low=-np.inf, high=np.inf, dtype=np.float32):
+            return spaces.Box(low, high, shape, dtype=dtype)
+
+        fields = {
+            "joint_pos": box((n,)),
+            "joint_vel": box((n,)),
+            "gripper": box((n_arms,), 0.0, 1.0),
+            "tcp_pose": box((n_arms, 7)),
+            "object_state": box((n_objects, 7)),
+        }
+        cfg = self.camera_config
+        if cfg.names:
+            h, w = cfg.height, cfg.width
+            shapes = {
+                "rgb": ((h, w, 3), 0, 255, np.uint8),
+                "depth": ((h, w), 0.0, np.inf, np.float32),
+                "points": ((h, w, 3), -np.inf, np.inf, np.float32),
+            }
+            for modality in cfg.modalities:
+                shape, low, high, dtype = shapes[modality]
+                fields[modality] = spaces.Dict(
+                    {name: box(shape, low, high, dtype) for name in cfg.names}
+                )
+        return spaces.Dict(fields)
+
+    # -- gymnasium API ---------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        model, data = self.model, self.data
+        mujoco.mj_resetData(model, data)
+        data.qpos[:] = self.robot.home_qpos(model)
+        self.task.reset(model, data, self.np_random)
+        self._gripper_command = np.ones(len(self.robot.arm_names))
+        self.controller.hold(self.robot.home, self._gripper_command)
+        mujoco.mj_forward(model, data)
+        for _ in range(round(SETTLE_ON_RESET / model.opt.timestep)):
+            mujoco.mj_step(model, data)
+        self._steps = 0
+        self.trajectory, self.keyframe_ends = [], []
+        if self.record:
+            self._record_frame()
+        report = ExecutionReport(ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool))
+        return self._observation(), self._info(report, False, False)
+
+    def step(self, action):
+        if self.action_mode == "keyframe":
+            targets, openings, clipped = self.parse_keyframe(action)
+            self._gripper_command = openings
+            report = self.controller.execute_keyframe(
+                targets, openings, on_control_step=self._on_control_step
+            )
+        else:
+            joints, openings, clipped = self.parse_joint_action(action)
+            self._gripper_command = openings
+            report = self.controller.execute_joints(
+                joints, openings, on_control_step=self._on_control_step
+            )
+        if self.record:
+            self.keyframe_ends.append(len(self.trajectory) - 1)
+        self._steps += 1
+        success = self.task.success(self.model, self.data)
+        truncated = self._steps >= self.max_episode_steps and not success
+        obs = self._observation()
+        return obs, float(success), success, truncated, self._info(report, success, clipped)
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._render_rig is None:
+            self._render_rig = CameraRig(self.model, CameraConfig(("front",), 256, 256))
+        return self._render_rig.render(self.data)["rgb"]["front"]
+
+    def close(self):
+        self.cameras.close()
+        if self._render_rig is not None:
+            self._render_rig.close()
+
+    # -- actions ---------------------------------------------------------------------------
+    def parse_keyframe(self, action) -> tuple[dict, np.ndarray, bool]:
+        """Validate a keyframe action -> (arm -> (position, quaternion), openings, clipped)."""
+        n_arms = len(self.robot.arm_names)
+        a = self._finite_action(action, KEYFRAME_ARM_DIM * n_arms)
+        lo, hi = self.robot.workspace
+        targets, openings, clipped = {}, np.zeros(n_arms), False
+        for k, arm in enumerate(self.robot.arm_names):
+            part = a[KEYFRAME_ARM_DIM * k : KEYFRAME_ARM_DIM * (k + 1)]
+            position = np.clip(part[:3], lo, hi)
+            clipped |= bool(np.any(position != part[:3]))
+            quaternion = as_unit_quaternion(part[3:7], f"{arm} keyframe quaternion")
+            targets[arm] = (position, quaternion)
+            openings[k] = 1.0 if part[7] >= 0.5 else 0.0
+        return targets, openings, clipped
+
+    def parse_joint_action(self, action) -> tuple[np.ndarray, np.ndarray, bool]:
+        n, n_arms = self.robot.n_joints, len(self.robot.arm_names)
+        a = self._finite_action(action, n + n_arms)
+        lo, hi = self.robot.joint_limits.T
+        joints = np.clip(a[:n], lo, hi)
+        openings = np.clip(a[n:], 0.0, 1.0)
+        clipped = bool(np.any(joints != a[:n]) or np.any(openings != a[n:]))
+        return joints, openings, clipped
+
+    @staticmethod
+    def _finite_action(action, size: int) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (size,):
+            raise ValueError(f"action must have shape ({size},), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        return a
+
+    # -- observations ----------------------------------------------------------------------
+    def tcp_poses(self) -> np.ndarray:
+        """[2, 7] TCP position and (w, x, y, z) quaternion per arm, from the scene."""
+        out = np.empty((len(self._tcp_sites), 7))
+        for k, site in enumerate(self._tcp_sites):
+            out[k, :3] = self.data.site_xpos[site]
+            out[k, 3:] = matrix_to_quaternion(self.data.site_xmat[site])
+        return out
+
+    def _observation(self) -> dict:
+        c = self.controller
+        obs = {
+            "joint_pos": c.joint_positions().astype(np.float32),
+            "joint_vel": c.joint_velocities().astype(np.float32),
+            "gripper": c.gripper_openings().astype(np.float32),
+            "tcp_pose": self.tcp_poses().astype(np.float32),
+            "object_state": self.task.object_state(self.data).astype(np.float32),
+        }
+        obs.update(self.cameras.render(self.data))
+        return obs
+
+    def _info(self, report: ExecutionReport, success: bool, clipped: bool) -> dict:
+        return {
+            "success": np.bool_(success),
+            "ik_failure": report.ik_failure.astype(bool),
+            "self_collision": np.bool_(report.self_collision),
+            "table_collision": np.bool_(report.table_collision),
+            "physics_steps": np.int64(report.physics_steps),
+            "action_clipped": np.bool_(clipped),
+        }
+
+    # -- dense recording -------------------------------------------------------------------
+    def _on_control_step(self) -> bool:
+        if self.record:
+            self._record_frame()
+        return self.task.success(self.model, self.data)
+
+    def _record_frame(self) -> None:
+        c = self.controller
+        frame = {
+            "time": np.float64(self.data.time),
+            "joint_pos": c.joint_positions(),
+            "joint_vel": c.joint_velocities(),
+            "gripper": c.gripper_openings(),
+            "gripper_command": self._gripper_command.copy(),
+            "tcp_pose": self.tcp_poses(),
+            "object_state": self.task.object_state(self.data),
+        }
+        for modality, images in self.cameras.render(self.data).items():
+            for name, image in images.items():
+                frame[f"{modality}/{name}"] = image
+        self.trajectory.append(frame)
+
+    def dense_trajectory(self) -> dict[str, np.ndarray]:
+        """The recorded control-step frames stacked per key, plus ``keyframe_ends``."""
+        if not self.trajectory:
+            raise RuntimeError("nothing recorded: create the env with record=True and reset it")
+        out = {k: np.stack([f[k] for f in self.trajectory]) for k in self.trajectory[0]}
+        out["keyframe_ends"] = np.array(self.keyframe_ends, dtype=np.int64)
+        return out

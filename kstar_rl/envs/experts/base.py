@@ -1,0 +1,89 @@
+"""Scripted experts: task-frame waypoints -> TCP keyframes through the env's controller.
+
+An expert plans from the state at reset (and may re-plan from the observation), with small
+random variation so that demonstrations differ. `rollout` runs one seeded episode and returns
+the dense trajectory with the keyframes marked.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from kstar_rl.envs.env import BimanualEnv
+from kstar_rl.geometry import matrix_to_quaternion
+
+OPEN, CLOSED = 1.0, 0.0
+
+
+def keyframe(poses) -> np.ndarray:
+    """Env action from ``[(position, rotation 3x3, opening)] * 2`` (left, right)."""
+    parts = []
+    for position, rotation, opening in poses:
+        parts += [np.asarray(position, float), matrix_to_quaternion(rotation), [opening]]
+    return np.concatenate(parts).astype(np.float32)
+
+
+class Expert(abc.ABC):
+    """A scripted keyframe policy for one task."""
+
+    task_name: ClassVar[str]
+
+    def __init__(self, env: BimanualEnv):
+        if env.task.name != self.task_name:
+            raise ValueError(
+                f"{type(self).__name__} solves {self.task_name!r}, not {env.task.name!r}"
+            )
+        self.env = env
+        self._plan: list[np.ndarray] = []
+
+    @abc.abstractmethod
+    def plan(self, rng: np.random.Generator) -> list[np.ndarray]:
+        """The keyframe actions for the episode that was just reset."""
+
+    def reset(self, rng: np.random.Generator) -> None:
+        self._plan = list(self.plan(rng))
+
+    def act(self, observation: dict) -> np.ndarray | None:
+        """The next keyframe, or None when the plan is exhausted."""
+        return self._plan.pop(0) if self._plan else None
+
+
+@dataclass
+class Episode:
+    """One expert rollout."""
+
+    seed: int
+    success: bool
+    keyframe_steps: int
+    actions: np.ndarray  # [K, action_dim] the keyframes sent
+    infos: list[dict] = field(default_factory=list)
+    trajectory: dict[str, np.ndarray] | None = None  # dense frames (env.record=True)
+
+
+def rollout(env: BimanualEnv, expert: Expert, seed: int) -> Episode:
+    """Run the expert for one episode from ``env.reset(seed=seed)``."""
+    observation, _ = env.reset(seed=seed)
+    expert.reset(np.random.default_rng(seed + 7919))
+    actions, infos, success = [], [], False
+    for _ in range(env.max_episode_steps):
+        action = expert.act(observation)
+        if action is None:
+            break
+        observation, _, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        infos.append(info)
+        success = bool(info["success"])
+        if terminated or truncated:
+            break
+    return Episode(
+        seed=seed,
+        success=success,
+        keyframe_steps=len(actions),
+        actions=np.array(actions),
+        infos=infos,
+        trajectory=env.dense_trajectory() if env.record else None,
+    )

@@ -1,0 +1,16 @@
+"""The task registry: one short module per task."""
+
+from __future__ import annotations
+
+from kstar_rl.envs.task import Task
+from kstar_rl.envs.tasks.lift_ball import LiftBall
+
+TASKS: dict[str, type[Task]] = {t.name: t for t in (LiftBall,)}
+
+
+def make_task(name: str) -> Task:
+    """A fresh instance of the named task."""
+    try:
+        return TASKS[name]()
+    except KeyError:
+        raise ValueError(f"unknown task {name!r}; expected one of {sorted(TASKS)}") from None
