@@ -1,0 +1,28 @@
+"""Bimanual MuJoCo manipulation tasks, their keyframe controller, experts and TorchRL factory.
+
+Importing this package registers every task with gymnasium (``kstar_rl/LiftBall-v0``, ...).
+"""
+
+from kstar_rl.envs.cameras import CameraConfig
+from kstar_rl.envs.controller import ControllerConfig, KeyframeController
+from kstar_rl.envs.env import BimanualEnv
+from kstar_rl.envs.registration import env_id, register_all
+from kstar_rl.envs.task import Task, TaskFrame
+from kstar_rl.envs.tasks import TASKS, make_task
+from kstar_rl.envs.torchrl_env import make_env
+
+register_all()
+
+__all__ = [
+    "TASKS",
+    "BimanualEnv",
+    "CameraConfig",
+    "ControllerConfig",
+    "KeyframeController",
+    "Task",
+    "TaskFrame",
+    "env_id",
+    "make_env",
+    "make_task",
+    "register_all",
+]

@@ -74,9 +74,9 @@ class CameraRig:
     def render(self, data: mujoco.MjData) -> dict[str, dict[str, np.ndarray]]:
         """``{modality: {camera: array}}``: rgb uint8 [H, W, 3], depth float32 [H, W],
         points float32 [H, W, 3] (world frame)."""
-        out: dict[str, dict[str, np.ndarray]] = {m: {} for m in self.config.modalities}
         if self._renderer is None:
-            return out
+            return {}
+        out: dict[str, dict[str, np.ndarray]] = {m: {} for m in self.config.modalities}
         renderer = self._renderer
         for name in self.config.names:
             renderer.update_scene(data, camera=name)

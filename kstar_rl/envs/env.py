@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
+from typing import ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -57,7 +58,7 @@ class BimanualEnv(gym.Env):
         record: keep the dense trajectory (every control step) for demonstrations.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
 
     def __init__(
         self,

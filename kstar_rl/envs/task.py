@@ -161,3 +161,26 @@ def touching(model: mujoco.MjModel, data: mujoco.MjData, geoms_a, geoms_b) -> bo
     in_a1, in_b2 = np.isin(g1, geoms_a), np.isin(g2, geoms_b)
     in_a2, in_b1 = np.isin(g2, geoms_a), np.isin(g1, geoms_b)
     return bool(np.any((in_a1 & in_b2) | (in_a2 & in_b1)))
+
+
+def rectangles_overlap(centre_a, half_a, yaw_a, centre_b, half_b, yaw_b) -> bool:
+    """Whether two oriented rectangles in the plane intersect (separating-axis test)."""
+
+    def axes(yaw):
+        c, s = np.cos(yaw), np.sin(yaw)
+        return np.array([[c, s], [-s, c]])
+
+    a_axes, b_axes = axes(yaw_a), axes(yaw_b)
+    delta = np.asarray(centre_b, float)[:2] - np.asarray(centre_a, float)[:2]
+    for axis in (*a_axes, *b_axes):
+        radius_a = np.sum(np.abs(a_axes @ axis) * half_a)
+        radius_b = np.sum(np.abs(b_axes @ axis) * half_b)
+        if abs(delta @ axis) > radius_a + radius_b:
+            return False
+    return True
+
+
+def yaw_of(quaternion) -> float:
+    """Rotation about world z of a (w, x, y, z) quaternion."""
+    w, x, y, z = quaternion
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
