@@ -123,10 +123,13 @@ class KeyframeController:
         on_control_step: Callable[[], bool] | None = None,
     ) -> ExecutionReport:
         """Move to the TCP ``targets`` (arm -> (position, unit quaternion)), then set the
-        grippers to ``openings`` [2] and settle. ``on_control_step`` returning True stops."""
+        grippers to ``openings`` [2] and settle. ``on_control_step`` returning True stops.
+
+        IK starts from the current joints, or from ``posture`` when one is given (which also
+        pulls the solution softly toward it: it picks among redundant solutions)."""
         cfg = self.config
         start = self.joint_positions()
-        result = self.ik.solve(targets, start, posture=posture)
+        result = self.ik.solve(targets, start, seed=posture, posture=posture)
         report = ExecutionReport(ik_failure=~result.success)
         goal = result.joints  # failed arms keep their current joints
         duration = 1.875 * float(np.max(np.abs(goal - start))) / cfg.max_joint_speed

@@ -114,6 +114,22 @@ class BimanualEnv(gym.Env):
         self.trajectory: list[dict[str, np.ndarray]] = []
         self.keyframe_ends: list[int] = []
         self._gripper_command = np.ones(len(self.robot.arm_names))
+        self.ik_posture: np.ndarray | None = None
+
+    def set_ik_posture(self, joints: np.ndarray | None) -> None:
+        """Seed (and softly pull) the IK of later keyframe steps toward ``joints``
+        [n_joints]; ``None`` (the default, also after reset) seeds from the current joints.
+
+        A policy that predicts joint angles (KStar's joint head) or a planner passes them here.
+        """
+        if joints is not None:
+            joints = np.asarray(joints, dtype=np.float64)
+            if joints.shape != (self.robot.n_joints,) or not np.all(np.isfinite(joints)):
+                raise ValueError(
+                    f"IK posture must be finite with shape ({self.robot.n_joints},), "
+                    f"got {joints.shape}"
+                )
+        self.ik_posture = joints
 
     # -- spaces ----------------------------------------------------------------------------
     def _make_action_space(self) -> spaces.Box:
@@ -170,6 +186,7 @@ class BimanualEnv(gym.Env):
         for _ in range(round(SETTLE_ON_RESET / model.opt.timestep)):
             mujoco.mj_step(model, data)
         self._steps = 0
+        self.ik_posture = None
         self.trajectory, self.keyframe_ends = [], []
         if self.record:
             self._record_frame()
@@ -181,7 +198,7 @@ class BimanualEnv(gym.Env):
             targets, openings, clipped = self.parse_keyframe(action)
             self._gripper_command = openings
             report = self.controller.execute_keyframe(
-                targets, openings, on_control_step=self._on_control_step
+                targets, openings, posture=self.ik_posture, on_control_step=self._on_control_step
             )
         else:
             joints, openings, clipped = self.parse_joint_action(action)

@@ -1,0 +1,21 @@
+"""Scripted experts, one per task, and the rollout that records demonstrations."""
+
+from kstar_rl.envs.experts.base import Episode, Expert, keyframe, rollout
+from kstar_rl.envs.experts.handover_item_easy import HandoverItemExpert
+from kstar_rl.envs.experts.lift_ball import LiftBallExpert
+from kstar_rl.envs.experts.push_box import PushBoxExpert
+
+EXPERTS: dict[str, type[Expert]] = {
+    e.task_name: e for e in (LiftBallExpert, PushBoxExpert, HandoverItemExpert)
+}
+
+
+def make_expert(env) -> Expert:
+    """The scripted expert for ``env``'s task."""
+    try:
+        return EXPERTS[env.task.name](env)
+    except KeyError:
+        raise ValueError(f"no expert for task {env.task.name!r}; have {sorted(EXPERTS)}") from None
+
+
+__all__ = ["EXPERTS", "Episode", "Expert", "keyframe", "make_expert", "rollout"]

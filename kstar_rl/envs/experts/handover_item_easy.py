@@ -23,6 +23,7 @@ class HandoverItemExpert(Expert):
     grasp_height = (0.005, 0.015)  # left TCP above the item centre (m)
     handover = ((0.18, 0.26), (-0.04, 0.04), (1.02, 1.08))  # handover point (world, m)
     lower_grip = (0.03, 0.04)  # right TCP below the left TCP (m)
+    depth = (-0.015, -0.005)  # right TCP short of (-) the item's axis along +y (m)
 
     def plan(self, rng):
         env = self.env
@@ -35,7 +36,7 @@ class HandoverItemExpert(Expert):
         grasp = centre + [0, 0, rng.uniform(*self.grasp_height)]
         above = grasp + [0, 0, 0.12]
         point = np.array([rng.uniform(*r) for r in self.handover])
-        low = point - [0, 0, rng.uniform(*self.lower_grip)]
+        low = point - [0, 0, rng.uniform(*self.lower_grip)] + [0, rng.uniform(*self.depth), 0]
         right_home = env.tcp_poses()[1, :3]
         right_wait = low + [0, -0.18, 0]
         right_pre = low + [0, -0.08, 0]
@@ -60,4 +61,4 @@ class HandoverItemExpert(Expert):
             (low, right_rot, CLOSED),
             (low, right_rot, CLOSED),
         ]
-        return [keyframe([l, r]) for l, r in zip(left, right, strict=True)]
+        return [keyframe([a, b]) for a, b in zip(left, right, strict=True)]

@@ -1,8 +1,11 @@
-"""Expert for push_box: both hands, pointing down with closed fingers, lowered behind the box's
--y face at each x end, push it along +y in short strokes, then lift away.
+"""Expert for push_box: both hands, pointing down with closed fingers side by side across the
+push, lowered behind the box's -y face near each x end, push it along +y in short strokes, then
+lift away.
 
-Closed loop: every stroke is planned from the box's current pose (its face and yaw), so a box
-that turned a little during one stroke is squared up by the next.
+Closed loop: every stroke is planned from the box's current pose; both hands end a stroke on one
+line across the push direction, so a box that turned during one stroke is squared up by the
+next. The fingers lie across the push so that the two fingers' mirror-image side faces touch
+the box (with the fingers along the push, one finger's slanted back face shoves it sideways).
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from kstar_rl.envs.task import TaskFrame, yaw_of
 from kstar_rl.envs.tasks.push_box import BOX_HALF, SUCCESS_PATCH_HALF, TARGET_CENTRE
 from kstar_rl.geometry import frame_from_axes
 
-FINGER_HALF_THICKNESS = 0.012  # closed fingers' outer face from the TCP along the push
+FINGER_HALF_THICKNESS = 0.012  # closed fingers' side face from the TCP along the push
 CLEARANCE = 0.05  # hands start this far behind the face
 MAX_STROKES = 8
 
@@ -42,30 +45,41 @@ class PushBoxExpert(Expert):
         table = task.table_height
         box = observation["object_state"][0]
         box_frame = TaskFrame(np.asarray(box[:3], float), yaw_of(box[3:]))
-        progress = (box_frame.position - task.frame.position) @ task.frame.direction([0, 1, 0])
+        push = task.frame.direction([0, 1, 0])
+        # the two contact points on the -y face, and how far along the push each one is
         behind = -(BOX_HALF[1] + FINGER_HALF_THICKNESS)
-        if self._phase == "above":
-            self._phase = "lower"
-            return self._hands(box_frame, behind - CLEARANCE, table + 0.25)
-        if self._phase == "lower":
-            self._phase = "push"
-            return self._hands(box_frame, behind - CLEARANCE, table + self._height)
+        contacts = [box_frame.to_world([s * self._ends, behind, 0.0]) for s in self._signs]
+        along = [(c - task.frame.position) @ push for c in contacts]
+        progress = (box_frame.position - task.frame.position) @ push
+        if self._phase in ("above", "lower"):
+            z = table + (0.25 if self._phase == "above" else self._height)
+            self._phase = "lower" if self._phase == "above" else "push"
+            return self._hands(contacts, [-CLEARANCE, -CLEARANCE], z)
         if self._phase == "push":
             remaining = self._goal - progress
             if remaining > 0.005 and self._strokes < MAX_STROKES:
                 self._strokes += 1
-                step = min(remaining, self._rng.uniform(*self.stroke))
-                return self._hands(box_frame, behind + step + self.lead, table + self._height)
+                # both hands end the stroke on one line across the push: a turned box squares up
+                line = max(along) + min(remaining, self._rng.uniform(*self.stroke))
+                return self._hands(
+                    contacts, [line - a + self.lead for a in along], table + self._height
+                )
             self._phase = "retract"
-            return self._hands(box_frame, behind - CLEARANCE, table + 0.25)
+            return self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + 0.25)
         return None
 
-    def _hands(self, box: TaskFrame, y: float, z: float) -> np.ndarray:
-        down = np.array([0.0, 0.0, -1.0])
-        rotation = frame_from_axes(down, box.direction([0, 1, 0]))
+    @property
+    def _signs(self):
+        return (self.left_end, -self.left_end)
+
+    def _hands(self, contacts, advances, z: float) -> np.ndarray:
+        push = self.env.task.frame.direction([0, 1, 0])
+        across = self.env.task.frame.direction([1, 0, 0])
+        # fingers side by side across the push: mirror-image contacts, no sideways shove
+        rotation = frame_from_axes([0.0, 0.0, -1.0], across)
         hands = []
-        for sign in (self.left_end, -self.left_end):
-            point = box.to_world([sign * self._ends, y, 0.0])
+        for contact, advance in zip(contacts, advances, strict=True):
+            point = contact + advance * push
             point[2] = z
             hands.append((point, rotation, CLOSED))
         return keyframe(hands)

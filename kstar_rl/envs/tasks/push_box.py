@@ -24,7 +24,7 @@ from kstar_rl.envs.task import (
 BOX_HALF = np.array([0.192, 0.096, 0.064])  # 0.384 x 0.192 x 0.128
 BOX_MASS = 50.0
 BOX_START = np.array([-0.01, -0.22])  # task frame
-BOX_TABLE_FRICTION = 0.3
+BOX_TABLE_FRICTION = 0.45  # both arms push it reliably; one alone mostly only turns it
 TARGET_CENTRE = np.array([0.01, 0.30])  # task frame
 TARGET_AREA_HALF = np.array([0.10, 0.165])  # 0.20 x 0.33 red area
 SUCCESS_PATCH_HALF = np.array([0.05, 0.05])  # 0.10 x 0.10 patch at its centre
