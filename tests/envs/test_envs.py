@@ -72,7 +72,7 @@ def test_different_seeds_differ(env):
 def test_holding_still_keyframe_keeps_the_robot(env):
     obs, _ = env.reset(seed=4)
     action = np.concatenate([obs["tcp_pose"][0], [1.0], obs["tcp_pose"][1], [1.0]])
-    obs2, reward, terminated, truncated, info = env.step(action)
+    obs2, _, _, _, info = env.step(action)
     assert not info["ik_failure"].any()
     np.testing.assert_allclose(obs2["tcp_pose"][:, :3], obs["tcp_pose"][:, :3], atol=0.01)
     assert info["physics_steps"] > 0

@@ -20,16 +20,20 @@ from kstar_rl.geometry import frame_from_axes
 FINGER_HALF_THICKNESS = 0.012  # closed fingers' side face from the TCP along the push
 CLEARANCE = 0.05  # hands start this far behind the face
 MAX_STROKES = 8
+APPROACH_HEIGHT = 0.25  # above the table, before lowering behind the box
 
 
 class PushBoxExpert(Expert):
     task_name = "push_box"
     ends = (0.12, 0.15)  # hands' distance from the box centre along its x axis (m)
     push_height = (0.05, 0.07)  # TCP height above the table while pushing (m)
-    overshoot = (0.04, 0.07)  # box centre goes this far past the patch's near edge (m)
+    overshoot = (0.025, 0.045)  # box centre goes this far past the patch's near edge (m)
     stroke = (0.10, 0.14)  # box travel per keyframe (m)
     lead = 0.03  # hands aim this far beyond the face, so the servos press on it
-    left_end = -1  # which end of the box (-x or +x) the left hand takes
+    # The left hand takes the -x end (nearer the bases): with the +x end its forearm crosses over
+    # the right hand for the whole push. Either way the left hand brushes the right forearm at
+    # the start, which info["self_collision"] reports.
+    left_end = -1
 
     def plan(self, rng):
         self._rng = rng
@@ -52,9 +56,9 @@ class PushBoxExpert(Expert):
         along = [(c - task.frame.position) @ push for c in contacts]
         progress = (box_frame.position - task.frame.position) @ push
         if self._phase in ("above", "lower"):
-            z = table + (0.25 if self._phase == "above" else self._height)
+            height = APPROACH_HEIGHT if self._phase == "above" else self._height
             self._phase = "lower" if self._phase == "above" else "push"
-            return self._hands(contacts, [-CLEARANCE, -CLEARANCE], z)
+            return self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + height)
         if self._phase == "push":
             remaining = self._goal - progress
             if remaining > 0.005 and self._strokes < MAX_STROKES:
@@ -65,7 +69,7 @@ class PushBoxExpert(Expert):
                     contacts, [line - a + self.lead for a in along], table + self._height
                 )
             self._phase = "retract"
-            return self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + 0.25)
+            return self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + APPROACH_HEIGHT)
         return None
 
     @property

@@ -36,8 +36,8 @@ class PushBox(Task):
     object_bodies = ("box",)
     # The box starts near the middle (y ~ -0.05) so the left arm (base at y = +0.3) reaches
     # behind it without crossing the right arm, and ends within the right arm's reach.
-    origin_low = (-0.04, 0.12)
-    origin_high = (0.04, 0.18)
+    origin_low = (-0.04, 0.10)
+    origin_high = (0.04, 0.16)
     yaw_range = np.deg2rad(10.0)
 
     def build(self, spec, scene):
