@@ -1,8 +1,10 @@
-"""The furthest real stage of the pipeline so far: robots, graph, IK, and a picture.
+"""The furthest real stage of the pipeline so far: robots, graph, IK, a task and its expert.
 
 Run with ``make demo`` (or ``MUJOCO_GL=egl python recipes/demo.py``). Loads both bimanual
 robots, prints their joints and spatial-temporal graphs, solves a bimanual IK for the Panda pair
-and renders it to ``outputs/demo/panda.png``.
+and renders it to ``outputs/demo/panda.png``; then runs the scripted lift_ball expert through the
+keyframe controller for a few seeded episodes and saves the first one's start and end frames to
+``outputs/demo/lift_ball.png``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,9 @@ import numpy as np
 import torch
 from PIL import Image
 
+from kstar_rl.envs import BimanualEnv
+from kstar_rl.envs.experts import make_expert, rollout
+from kstar_rl.envs.experts.pictures import episode_picture
 from kstar_rl.geometry import matrix_to_quaternion
 from kstar_rl.robots import (
     BimanualIK,
@@ -73,9 +78,31 @@ def solve_panda_ik():
     return robot, result.joints
 
 
+def run_expert(task: str, episodes: int, out: Path) -> None:
+    """A few seeded expert episodes through the keyframe controller, and a picture."""
+    env = BimanualEnv(task)
+    expert = make_expert(env)
+    print(f"\n== {task}: {env.task.instruction!r}, scripted expert, {episodes} seeded episodes")
+    wins = 0
+    for seed in range(episodes):
+        start = time.perf_counter()
+        episode = rollout(env, expert, seed)
+        wins += episode.success
+        print(
+            f"  seed {seed}: success={episode.success} after {episode.keyframe_steps} keyframes, "
+            f"{env.data.time:.1f} s simulated in {time.perf_counter() - start:.2f} s"
+        )
+    env.close()
+    print(f"  success {wins}/{episodes}")
+    path = out / f"{task}.png"
+    Image.fromarray(episode_picture(task, seed=0)[0]).save(path)
+    print(f"  start (top) and end (bottom) frames: {path.resolve()}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder")
+    parser.add_argument("--episodes", type=int, default=5, help="expert episodes to run")
     args = parser.parse_args()
     for name in ("panda", "aloha"):
         try:
@@ -87,6 +114,7 @@ def main() -> None:
     path = args.out / "panda.png"
     Image.fromarray(render_robot(robot, joints)).save(path)
     print(f"\nPicture of the bimanual Panda at the IK solution: {path.resolve()}")
+    run_expert("lift_ball", args.episodes, args.out)
 
 
 if __name__ == "__main__":
