@@ -81,10 +81,17 @@ class KeyframeController:
         self.qvel_index = model.jnt_dofadr[joint_ids]
         self.arm_actuators = np.array([actuator_of_joint[j] for j in joint_ids])
         self.finger_actuators, self.finger_qpos = {}, {}
+        closed, opened = [], []
         for arm in robot.arm_names:
             ids = [model.joint(j).id for j in robot.arms[arm].gripper_joint_names]
             self.finger_actuators[arm] = np.array([actuator_of_joint[j] for j in ids])
             self.finger_qpos[arm] = model.jnt_qposadr[ids]
+            c, o = robot.gripper_range(arm)
+            closed.append(c)
+            opened.append(o)
+        # [n_arms, n_fingers] tables for the per-step gripper reading
+        self._finger_index = np.array([self.finger_qpos[a] for a in robot.arm_names])
+        self._finger_closed, self._finger_span = np.array(closed), np.array(opened) - closed
         self.groups = geom_groups(model, robot)
 
     # -- state -----------------------------------------------------------------------------
@@ -96,12 +103,8 @@ class KeyframeController:
 
     def gripper_openings(self) -> np.ndarray:
         """[2] measured opening fraction (0 closed, 1 open), mean over the fingers."""
-        out = []
-        for arm in self.robot.arm_names:
-            closed, opened = self.robot.gripper_range(arm)
-            q = self.data.qpos[self.finger_qpos[arm]]
-            out.append(float(np.mean((q - closed) / (opened - closed))))
-        return np.clip(np.array(out), 0.0, 1.0)
+        q = self.data.qpos[self._finger_index]
+        return np.clip(((q - self._finger_closed) / self._finger_span).mean(axis=1), 0.0, 1.0)
 
     def hold(self, joints: np.ndarray | None = None, openings=None) -> None:
         """Set servo targets to ``joints`` (default: current) and gripper ``openings``."""
@@ -163,10 +166,12 @@ class KeyframeController:
         """One control step toward dense joint targets [n_joints] and gripper openings [2]."""
         report = ExecutionReport(ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool))
         self.hold(joints, openings)
-        for _ in range(self.substeps):
-            if self._physics_step(report, on_control_step):
-                report.stopped_early = True
-                break
+        # targets are constant within a control step: one call steps them all
+        mujoco.mj_step(self.model, self.data, self.substeps)
+        report.physics_steps = self.substeps
+        report.control_steps = 1
+        self._check_contacts(report)
+        report.stopped_early = bool(on_control_step and on_control_step())
         return report
 
     def _physics_step(self, report: ExecutionReport, on_control_step) -> bool:
@@ -182,9 +187,8 @@ class KeyframeController:
         n = self.data.ncon
         if n == 0:
             return
-        a = self.groups[self.data.contact.geom1[:n]]
-        b = self.groups[self.data.contact.geom2[:n]]
-        arm_arm = ((a == 1) & (b == 2)) | ((a == 2) & (b == 1))
-        arm_table = ((a == 3) & (b > 0) & (b < 3)) | ((b == 3) & (a > 0) & (a < 3))
-        report.self_collision |= bool(arm_arm.any())
-        report.table_collision |= bool(arm_table.any())
+        # group codes 1 (left arm), 2 (right arm), 3 (table): products 2 = arm-arm, 3 or 6 =
+        # arm-table; one multiply covers both contact orders
+        product = self.groups[self.data.contact.geom[:n]].prod(axis=1)
+        report.self_collision |= bool(np.any(product == 2))
+        report.table_collision |= bool(np.any((product == 3) | (product == 6)))

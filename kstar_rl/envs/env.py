@@ -32,7 +32,7 @@ from kstar_rl.envs.controller import ControllerConfig, ExecutionReport, Keyframe
 from kstar_rl.envs.scene import SCENES, build_scene
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks import make_task
-from kstar_rl.geometry import as_unit_quaternion, matrix_to_quaternion
+from kstar_rl.geometry import as_unit_quaternion
 from kstar_rl.robots import make_robot
 
 ACTION_MODES = ("keyframe", "joint")
@@ -108,9 +108,13 @@ class BimanualEnv(gym.Env):
                 max_episode_steps *= 50
         self.max_episode_steps = int(max_episode_steps)
         self._tcp_sites = [self.model.site(f"{a}_tcp").id for a in self.robot.arm_names]
-        self.action_space = self._make_action_space()
+        self._action_low, self._action_high = self._action_bounds()
+        self.action_space = spaces.Box(
+            self._action_low.astype(np.float32), self._action_high.astype(np.float32)
+        )
         self.observation_space = self._make_observation_space()
         self._steps = 0
+        self._success = False
         self.trajectory: list[dict[str, np.ndarray]] = []
         self.keyframe_ends: list[int] = []
         self._gripper_command = np.ones(len(self.robot.arm_names))
@@ -132,17 +136,16 @@ class BimanualEnv(gym.Env):
         self.ik_posture = joints
 
     # -- spaces ----------------------------------------------------------------------------
-    def _make_action_space(self) -> spaces.Box:
+    def _action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """float64 bounds of the action (the float32 space rounds them)."""
         n_arms = len(self.robot.arm_names)
         if self.action_mode == "joint":
             lo, hi = self.robot.joint_limits.T
-            low = np.concatenate([lo, np.zeros(n_arms)])
-            high = np.concatenate([hi, np.ones(n_arms)])
-        else:
-            ws_lo, ws_hi = self.robot.workspace
-            low = np.tile(np.concatenate([ws_lo, -np.ones(4), [0.0]]), n_arms)
-            high = np.tile(np.concatenate([ws_hi, np.ones(4), [1.0]]), n_arms)
-        return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+            return np.concatenate([lo, np.zeros(n_arms)]), np.concatenate([hi, np.ones(n_arms)])
+        ws_lo, ws_hi = self.robot.workspace
+        low = np.tile(np.concatenate([ws_lo, -np.ones(4), [0.0]]), n_arms)
+        high = np.tile(np.concatenate([ws_hi, np.ones(4), [1.0]]), n_arms)
+        return low, high
 
     def _make_observation_space(self) -> spaces.Dict:
         n, n_arms = self.robot.n_joints, len(self.robot.arm_names)
@@ -209,7 +212,10 @@ class BimanualEnv(gym.Env):
         if self.record:
             self.keyframe_ends.append(len(self.trajectory) - 1)
         self._steps += 1
-        success = self.task.success(self.model, self.data)
+        if report.physics_steps % self.controller.substeps or report.physics_steps == 0:
+            success = self.task.success(self.model, self.data)
+        else:  # the last physics step was a control step: its check is current
+            success = self._success
         truncated = self._steps >= self.max_episode_steps and not success
         obs = self._observation()
         return obs, float(success), success, truncated, self._info(report, success, clipped)
@@ -243,13 +249,11 @@ class BimanualEnv(gym.Env):
         return targets, openings, clipped
 
     def parse_joint_action(self, action) -> tuple[np.ndarray, np.ndarray, bool]:
-        n, n_arms = self.robot.n_joints, len(self.robot.arm_names)
-        a = self._finite_action(action, n + n_arms)
-        lo, hi = self.robot.joint_limits.T
-        joints = np.clip(a[:n], lo, hi)
-        openings = np.clip(a[n:], 0.0, 1.0)
-        clipped = bool(np.any(joints != a[:n]) or np.any(openings != a[n:]))
-        return joints, openings, clipped
+        a = self._finite_action(action, self.action_space.shape[0])
+        clipped_action = np.minimum(np.maximum(a, self._action_low), self._action_high)
+        clipped = not np.array_equal(clipped_action, a)
+        n = self.robot.n_joints
+        return clipped_action[:n], clipped_action[n:], clipped
 
     @staticmethod
     def _finite_action(action, size: int) -> np.ndarray:
@@ -262,21 +266,22 @@ class BimanualEnv(gym.Env):
 
     # -- observations ----------------------------------------------------------------------
     def tcp_poses(self) -> np.ndarray:
-        """[2, 7] TCP position and (w, x, y, z) quaternion per arm, from the scene."""
+        """[2, 7] TCP position and (w, x, y, z) quaternion (w >= 0) per arm, from the scene."""
         out = np.empty((len(self._tcp_sites), 7))
+        out[:, :3] = self.data.site_xpos[self._tcp_sites]
         for k, site in enumerate(self._tcp_sites):
-            out[k, :3] = self.data.site_xpos[site]
-            out[k, 3:] = matrix_to_quaternion(self.data.site_xmat[site])
+            mujoco.mju_mat2Quat(out[k, 3:], self.data.site_xmat[site])
+        out[out[:, 3] < 0, 3:] *= -1
         return out
 
     def _observation(self) -> dict:
-        c = self.controller
+        c, f32 = self.controller, np.float32
         obs = {
-            "joint_pos": c.joint_positions().astype(np.float32),
-            "joint_vel": c.joint_velocities().astype(np.float32),
-            "gripper": c.gripper_openings().astype(np.float32),
-            "tcp_pose": self.tcp_poses().astype(np.float32),
-            "object_state": self.task.object_state(self.data).astype(np.float32),
+            "joint_pos": self.data.qpos[c.qpos_index].astype(f32),
+            "joint_vel": self.data.qvel[c.qvel_index].astype(f32),
+            "gripper": c.gripper_openings().astype(f32),
+            "tcp_pose": self.tcp_poses().astype(f32),
+            "object_state": self.task.object_state(self.data).astype(f32),
         }
         obs.update(self.cameras.render(self.data))
         return obs
@@ -295,7 +300,8 @@ class BimanualEnv(gym.Env):
     def _on_control_step(self) -> bool:
         if self.record:
             self._record_frame()
-        return self.task.success(self.model, self.data)
+        self._success = self.task.success(self.model, self.data)
+        return self._success
 
     def _record_frame(self) -> None:
         c = self.controller

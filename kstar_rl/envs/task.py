@@ -152,15 +152,23 @@ def set_mocap_pose(model: mujoco.MjModel, data: mujoco.MjData, body: str, positi
     data.mocap_quat[mocap] = quaternion
 
 
-def touching(model: mujoco.MjModel, data: mujoco.MjData, geoms_a, geoms_b) -> bool:
-    """Whether any geom of ``geoms_a`` is in contact with any of ``geoms_b`` (geom ids)."""
+def geom_mask(model: mujoco.MjModel, geom_ids) -> np.ndarray:
+    """Boolean mask over the model's geoms, for fast contact queries with `touching`."""
+    mask = np.zeros(model.ngeom, dtype=bool)
+    mask[np.asarray(geom_ids, dtype=int)] = True
+    return mask
+
+
+def touching(data: mujoco.MjData, mask_a: np.ndarray, mask_b: np.ndarray) -> bool:
+    """Whether any geom of ``mask_a`` is in contact with any of ``mask_b`` (see `geom_mask`).
+
+    Runs every control step: boolean indexing, not ``np.isin`` (10x slower here).
+    """
     n = data.ncon
     if n == 0:
         return False
     g1, g2 = data.contact.geom1[:n], data.contact.geom2[:n]
-    in_a1, in_b2 = np.isin(g1, geoms_a), np.isin(g2, geoms_b)
-    in_a2, in_b1 = np.isin(g2, geoms_a), np.isin(g1, geoms_b)
-    return bool(np.any((in_a1 & in_b2) | (in_a2 & in_b1)))
+    return bool(np.any((mask_a[g1] & mask_b[g2]) | (mask_a[g2] & mask_b[g1])))
 
 
 def rectangles_overlap(centre_a, half_a, yaw_a, centre_b, half_b, yaw_b) -> bool:

@@ -119,11 +119,18 @@ class BimanualRobot:
         Open is the end of each finger's range farthest from zero (fingers spread outward),
         which holds for the Panda's and the ViperX's slide joints alike.
         """
-        ranges = self._ranges(self.arms[arm].gripper_joint_names)
-        open_is_hi = np.abs(ranges[:, 1]) >= np.abs(ranges[:, 0])
-        opened = np.where(open_is_hi, ranges[:, 1], ranges[:, 0])
-        closed = np.where(open_is_hi, ranges[:, 0], ranges[:, 1])
-        return closed, opened
+        return self._gripper_ranges[arm]
+
+    @cached_property
+    def _gripper_ranges(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        out = {}
+        for arm in self.arm_names:
+            ranges = self._ranges(self.arms[arm].gripper_joint_names)
+            open_is_hi = np.abs(ranges[:, 1]) >= np.abs(ranges[:, 0])
+            opened = np.where(open_is_hi, ranges[:, 1], ranges[:, 0])
+            closed = np.where(open_is_hi, ranges[:, 0], ranges[:, 1])
+            out[arm] = (closed, opened)
+        return out
 
     def gripper_positions(self, arm: str, opening: float) -> np.ndarray:
         """Finger joint positions for an opening fraction in [0, 1] (0 closed, 1 open)."""

@@ -130,3 +130,13 @@ def test_expert_solves_seeded_episode(task):
     assert traj["joint_pos"].shape[0] == traj["keyframe_ends"][-1] + 1
     assert np.all(np.diff(traj["time"]) > 0)
     env.close()
+
+
+@pytest.mark.parametrize("task", TASK_NAMES)
+def test_expert_success_rate(task):
+    """20 seeded episodes (bench/experts.py runs 100 for docs/tasks.md)."""
+    env = BimanualEnv(task)
+    expert = make_expert(env)
+    wins = sum(rollout(env, expert, seed).success for seed in range(100, 120))
+    env.close()
+    assert wins >= 19

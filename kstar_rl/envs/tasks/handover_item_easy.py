@@ -11,7 +11,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from kstar_rl.envs.task import Task, add_free_body, set_free_pose, touching
+from kstar_rl.envs.task import Task, add_free_body, geom_mask, set_free_pose, touching
 
 ITEM_HALF = np.array([0.02, 0.02, 0.04])  # 0.04 x 0.04 x 0.08
 ITEM_MASS = 0.128
@@ -42,13 +42,14 @@ class HandoverItemEasy(Task):
 
     def bind(self, model):
         super().bind(model)
-        self._item_geom = np.array([model.geom("item").id])
-        self._fingers = {}
-        for arm in ("left", "right"):
-            self._fingers[arm] = [
-                np.flatnonzero(model.geom_bodyid == model.body(f"{arm}_panda_{side}finger").id)
-                for side in ("left", "right")
+        self._item = geom_mask(model, [model.geom("item").id])
+        self._fingers = {
+            arm: [
+                geom_mask(model, np.flatnonzero(model.geom_bodyid == model.body(body).id))
+                for body in (f"{arm}_panda_leftfinger", f"{arm}_panda_rightfinger")
             ]
+            for arm in ("left", "right")
+        }
 
     def place(self, model, data, rng):
         local = rng.uniform(-(REGION_HALF - REGION_MARGIN), REGION_HALF - REGION_MARGIN)
@@ -57,9 +58,10 @@ class HandoverItemEasy(Task):
 
     def held_by(self, model, data, arm: str) -> bool:
         """Both fingers of ``arm`` touch the item."""
-        return all(touching(model, data, self._item_geom, f) for f in self._fingers[arm])
+        return all(touching(data, self._item, f) for f in self._fingers[arm])
 
     def success(self, model, data):
-        left_touches = any(touching(model, data, self._item_geom, f) for f in self._fingers["left"])
-        high = data.xpos[self._body_ids[0], 2] >= SUCCESS_HEIGHT
-        return bool(high and not left_touches and self.held_by(model, data, "right"))
+        if data.xpos[self._body_ids[0], 2] < SUCCESS_HEIGHT:  # cheap test first
+            return False
+        left_touches = any(touching(data, self._item, f) for f in self._fingers["left"])
+        return not left_touches and self.held_by(model, data, "right")
