@@ -39,6 +39,8 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/kinematics.py
+	$(PY) bench/env_speed.py
+	$(PY) bench/experts.py
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache .ruff_cache

@@ -13,7 +13,8 @@ import numpy as np
 QUATERNION_NORM_EPS = 1e-6
 
 
-def _finite_vector(value, size: int, name: str, layout: str = "") -> np.ndarray:
+def as_finite_vector(value, size: int, name: str, layout: str = "") -> np.ndarray:
+    """A finite float64 vector of ``size``, or a ``ValueError`` naming ``name`` and the value."""
     v = np.asarray(value, dtype=np.float64)
     if v.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},){layout}, got {v.shape}")
@@ -24,12 +25,12 @@ def _finite_vector(value, size: int, name: str, layout: str = "") -> np.ndarray:
 
 def as_position(value, name: str = "position") -> np.ndarray:
     """A finite 3-vector, or a ``ValueError`` that names ``name`` and the bad value."""
-    return _finite_vector(value, 3, name)
+    return as_finite_vector(value, 3, name)
 
 
 def as_unit_quaternion(value, name: str = "quaternion") -> np.ndarray:
     """A (w, x, y, z) quaternion normalised to unit length; zero or non-finite raises."""
-    q = _finite_vector(value, 4, name, " as (w, x, y, z)")
+    q = as_finite_vector(value, 4, name, " as (w, x, y, z)")
     norm = float(np.linalg.norm(q))
     if norm < QUATERNION_NORM_EPS:
         raise ValueError(f"{name} has norm {norm:.3g}; a rotation needs a non-zero quaternion")

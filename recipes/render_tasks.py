@@ -2,7 +2,7 @@
 
     python recipes/render_tasks.py [--tasks lift_ball] [--seed 0] [--out docs/images]
 
-Each picture: front and left-shoulder views at reset (top row) and after the expert (bottom).
+Each picture: front and overhead views at reset (top row) and after the expert (bottom).
 """
 
 from __future__ import annotations

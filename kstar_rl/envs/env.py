@@ -32,7 +32,7 @@ from kstar_rl.envs.controller import ControllerConfig, ExecutionReport, Keyframe
 from kstar_rl.envs.scene import SCENES, build_scene
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks import make_task
-from kstar_rl.geometry import as_unit_quaternion
+from kstar_rl.geometry import as_finite_vector, as_unit_quaternion
 from kstar_rl.robots import make_robot
 
 ACTION_MODES = ("keyframe", "joint")
@@ -236,7 +236,7 @@ class BimanualEnv(gym.Env):
     def parse_keyframe(self, action) -> tuple[dict, np.ndarray, bool]:
         """Validate a keyframe action -> (arm -> (position, quaternion), openings, clipped)."""
         n_arms = len(self.robot.arm_names)
-        a = self._finite_action(action, KEYFRAME_ARM_DIM * n_arms)
+        a = as_finite_vector(action, KEYFRAME_ARM_DIM * n_arms, "action")
         lo, hi = self.robot.workspace
         targets, openings, clipped = {}, np.zeros(n_arms), False
         for k, arm in enumerate(self.robot.arm_names):
@@ -249,20 +249,11 @@ class BimanualEnv(gym.Env):
         return targets, openings, clipped
 
     def parse_joint_action(self, action) -> tuple[np.ndarray, np.ndarray, bool]:
-        a = self._finite_action(action, self.action_space.shape[0])
+        a = as_finite_vector(action, self.action_space.shape[0], "action")
         clipped_action = np.minimum(np.maximum(a, self._action_low), self._action_high)
         clipped = not np.array_equal(clipped_action, a)
         n = self.robot.n_joints
         return clipped_action[:n], clipped_action[n:], clipped
-
-    @staticmethod
-    def _finite_action(action, size: int) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != (size,):
-            raise ValueError(f"action must have shape ({size},), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        return a
 
     # -- observations ----------------------------------------------------------------------
     def tcp_poses(self) -> np.ndarray:

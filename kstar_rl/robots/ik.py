@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import placo
 
-from kstar_rl.geometry import as_position, as_unit_quaternion, pose_matrix
+from kstar_rl.geometry import as_finite_vector, as_position, as_unit_quaternion, pose_matrix
 from kstar_rl.robots.description import BimanualRobot
 
 
@@ -202,15 +202,7 @@ class BimanualIK:
 
     # -- internals -------------------------------------------------------------------------
     def _as_joints(self, value, name: str) -> np.ndarray:
-        q = np.asarray(value, dtype=np.float64)
-        n = self.robot.n_joints
-        if q.shape != (n,):
-            raise ValueError(
-                f"{name} must have shape ({n},) for {self.robot.name!r}, got {q.shape}"
-            )
-        if not np.all(np.isfinite(q)):
-            raise ValueError(f"{name} must be finite, got {q.tolist()}")
-        return q
+        return as_finite_vector(value, self.robot.n_joints, name, f" for {self.robot.name!r}")
 
     def _solve_arm(self, arm: str, target: np.ndarray, start: np.ndarray, posture):
         cfg = self.config

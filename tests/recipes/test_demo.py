@@ -9,7 +9,14 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_demo_runs_and_writes_a_picture(tmp_path):
     out = subprocess.run(
-        [sys.executable, str(ROOT / "recipes" / "demo.py"), "--out", str(tmp_path), "--episodes", "1"],
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "demo.py"),
+            "--out",
+            str(tmp_path),
+            "--episodes",
+            "1",
+        ],
         capture_output=True,
         text=True,
         check=True,

@@ -8,7 +8,7 @@ from kstar_rl.envs.cameras import CameraConfig, CameraRig
 from kstar_rl.envs.env import BimanualEnv
 from kstar_rl.envs.experts import make_expert, rollout
 
-VIEWS = ("front", "left_shoulder")
+VIEWS = ("front", "overhead")
 
 
 def episode_picture(
