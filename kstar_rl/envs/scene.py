@@ -119,7 +119,7 @@ def build_scene(robot: BimanualRobot, config: SceneConfig, resolution: int = 256
         dir=[0, 0, -1],
         type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
         castshadow=config.shadows,
-        diffuse=[0.7, 0.7, 0.7],
+        diffuse=[0.5, 0.5, 0.5],
     )
     for name in CAMERAS:
         camera = config.cameras[name]

@@ -59,3 +59,34 @@ def test_joint_mode_clips_to_limits():
     assert clipped
     np.testing.assert_array_equal(joints, env.robot.joint_limits[:, 1])
     env.close()
+
+
+def test_gymnasium_env_checker_passes():
+    from gymnasium.utils.env_checker import check_env
+
+    for mode in ("keyframe", "joint"):
+        env = BimanualEnv("lift_ball", action_mode=mode, cameras=("front",), image_size=16)
+        check_env(env, skip_render_check=True)
+        env.close()
+
+
+def test_render_and_recorded_images():
+    env = BimanualEnv(
+        "handover_item_easy",
+        cameras=("left_wrist",),
+        image_size=24,
+        record=True,
+        render_mode="rgb_array",
+    )
+    obs, _ = env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (256, 256, 3) and frame.std() > 0
+    action = np.concatenate([obs["tcp_pose"][0], [0.0], obs["tcp_pose"][1], [1.0]])
+    env.step(action)
+    traj = env.dense_trajectory()
+    assert traj["rgb/left_wrist"].shape[1:] == (24, 24, 3)
+    assert len(traj["rgb/left_wrist"]) == len(traj["time"])
+    # the closing command is recorded, and the measured left gripper closes
+    assert traj["gripper_command"][-1].tolist() == [0.0, 1.0]
+    assert traj["gripper"][-1, 0] < 0.2
+    env.close()
