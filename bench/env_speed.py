@@ -43,21 +43,23 @@ def dense_step_rate(task: str, steps: int = 300) -> float:
     return rate
 
 
-def keyframe_step_times(task: str, episodes: int = 3) -> list[float]:
+def keyframe_steps(task: str, episodes: int = 3) -> tuple[list[float], float]:
+    """Wall time of each expert keyframe step, and physics steps per second over them."""
     env = BimanualEnv(task)
     expert = make_expert(env)
-    times = []
+    times, physics = [], 0
     for seed in range(episodes):
         obs, _ = env.reset(seed=seed)
         expert.reset(np.random.default_rng(seed))
         while (action := expert.act(obs)) is not None:
             start = time.perf_counter()
-            obs, _, terminated, truncated, _ = env.step(action)
+            obs, _, terminated, truncated, info = env.step(action)
             times.append(time.perf_counter() - start)
+            physics += int(info["physics_steps"])
             if terminated or truncated:
                 break
     env.close()
-    return times
+    return times, physics / sum(times)
 
 
 def render_ms(task: str, size: int, repeats: int = 20) -> dict[str, float]:
@@ -83,17 +85,18 @@ def main():
     print("\n### Physics and env step rates\n")
     print(
         "| task | raw mj_step / s | env dense (joint mode) physics steps / s | overhead | "
-        "keyframe step median ms | p90 ms |"
+        "keyframe mode physics steps / s | overhead | keyframe step median ms | p90 ms |"
     )
-    print("|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for task in args.tasks:
         env = BimanualEnv(task)
         raw = raw_step_rate(env)
         env.close()
         dense = dense_step_rate(task)
-        times = keyframe_step_times(task)
+        times, keyframe_rate = keyframe_steps(task)
         print(
             f"| {task} | {raw:,.0f} | {dense:,.0f} | {raw / dense - 1:.0%} | "
+            f"{keyframe_rate:,.0f} | {raw / keyframe_rate - 1:.0%} | "
             f"{statistics.median(times) * 1e3:.0f} | {np.percentile(times, 90) * 1e3:.0f} |"
         )
     print("\n### Render time per camera (RGB, no shadows, no multisampling), ms\n")

@@ -1,9 +1,10 @@
 """`KeyframeController`: execute one keyframe (a TCP pose and gripper state per arm).
 
 Sequence per keyframe: PlaCo IK from the current joints (optionally pulled toward a posture) ->
-a minimum-jerk joint-space motion tracked by the MuJoCo position servos -> gripper motion ->
-settle. An arm whose target has no IK solution holds still and is reported. Every control step
-(``control_dt``) a callback may record the state or stop the motion early (task success).
+a minimum-jerk joint-space motion tracked by the MuJoCo position servos (reference updated every
+physics step) -> gripper motion -> settle. An arm whose target has no IK solution holds still
+and is reported. Every control step (``control_dt``) a callback may record the state or stop
+the motion early (task success).
 
 Joint space was chosen over Cartesian interpolation: one IK solve per keyframe instead of one
 per control step, and the motion never passes through an unreachable intermediate pose.
@@ -146,13 +147,21 @@ class KeyframeController:
         for phase, length in phases:
             if phase == "gripper":
                 self.set_grippers(openings)
-            steps = max(1, round(length / dt))
-            for i in range(1, steps + 1):
+            control_steps = max(1, round(length / (dt * self.substeps)))
+            if phase == "arm":
+                # the servo reference follows the profile at every physics step (a 20 ms
+                # staircase shakes grasped objects loose), precomputed for the whole motion
+                n = control_steps * self.substeps
+                profile = minimum_jerk(np.arange(1, n + 1) / n)[:, None]
+                references = (start + profile * (goal - start)).reshape(
+                    control_steps, self.substeps, -1
+                )
+            for k in range(control_steps):
                 if phase == "arm":
-                    self.data.ctrl[self.arm_actuators] = start + minimum_jerk(i / steps) * (
-                        goal - start
-                    )
-                if self._physics_step(report, on_control_step):
+                    stop = self._control_step(report, on_control_step, references[k])
+                else:
+                    stop = self._control_step(report, on_control_step)
+                if stop:
                     report.stopped_early = True
                     return report
         return report
@@ -166,19 +175,21 @@ class KeyframeController:
         """One control step toward dense joint targets [n_joints] and gripper openings [2]."""
         report = ExecutionReport(ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool))
         self.hold(joints, openings)
-        # targets are constant within a control step: one call steps them all
-        mujoco.mj_step(self.model, self.data, self.substeps)
-        report.physics_steps = self.substeps
-        report.control_steps = 1
-        self._check_contacts(report)
-        report.stopped_early = bool(on_control_step and on_control_step())
+        report.stopped_early = self._control_step(report, on_control_step)
         return report
 
-    def _physics_step(self, report: ExecutionReport, on_control_step) -> bool:
-        mujoco.mj_step(self.model, self.data)
-        report.physics_steps += 1
-        if report.physics_steps % self.substeps:
-            return False
+    def _control_step(self, report: ExecutionReport, on_control_step, references=None) -> bool:
+        """Advance one control period; ``references`` [substeps, n_joints] are arm servo
+        targets per physics step (default: hold the current targets). True: the callback
+        says stop."""
+        if references is None:
+            mujoco.mj_step(self.model, self.data, self.substeps)
+        else:
+            ctrl, arm = self.data.ctrl, self.arm_actuators
+            for reference in references:
+                ctrl[arm] = reference
+                mujoco.mj_step(self.model, self.data)
+        report.physics_steps += self.substeps
         report.control_steps += 1
         self._check_contacts(report)
         return bool(on_control_step and on_control_step())
