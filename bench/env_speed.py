@@ -19,6 +19,7 @@ import numpy as np
 from kstar_rl.envs import TASKS, BimanualEnv, CameraConfig
 from kstar_rl.envs.cameras import CameraRig
 from kstar_rl.envs.experts import make_expert
+from kstar_rl.envs.experts.base import expert_rng
 from kstar_rl.envs.scene import CAMERAS
 
 
@@ -50,7 +51,7 @@ def keyframe_steps(task: str, episodes: int = 3) -> tuple[list[float], float]:
     times, physics = [], 0
     for seed in range(episodes):
         obs, _ = env.reset(seed=seed)
-        expert.reset(np.random.default_rng(seed))
+        expert.reset(expert_rng(seed))
         while (action := expert.act(obs)) is not None:
             start = time.perf_counter()
             obs, _, terminated, truncated, info = env.step(action)

@@ -4,12 +4,13 @@ import numpy as np
 
 from kstar_rl.envs import BimanualEnv
 from kstar_rl.envs.experts import make_expert
+from kstar_rl.envs.experts.base import expert_rng
 
 
 def push_travel(env, idle_arm: int | None, seed: int) -> tuple[float, bool]:
     expert = make_expert(env)
     obs, _ = env.reset(seed=seed)
-    expert.reset(np.random.default_rng(seed))
+    expert.reset(expert_rng(seed))
     start, home = obs["object_state"][0, :3].copy(), obs["tcp_pose"].copy()
     success = False
     while (action := expert.act(obs)) is not None:
@@ -24,6 +25,7 @@ def push_travel(env, idle_arm: int | None, seed: int) -> tuple[float, bool]:
 
 
 def test_one_arm_cannot_push_the_box_as_far_as_two():
+    """Alone, an arm mostly turns the box about its far end instead of sliding it."""
     env = BimanualEnv("push_box")
     seeds = (0, 1, 2)
     both = [push_travel(env, None, s) for s in seeds]

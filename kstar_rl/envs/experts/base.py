@@ -17,6 +17,12 @@ from kstar_rl.envs.env import BimanualEnv
 from kstar_rl.geometry import matrix_to_quaternion
 
 OPEN, CLOSED = 1.0, 0.0
+EXPERT_SEED_OFFSET = 7919  # the expert's variation is drawn apart from the env's placement
+
+
+def expert_rng(seed: int) -> np.random.Generator:
+    """The generator of the expert's random variation for episode ``seed``."""
+    return np.random.default_rng(seed + EXPERT_SEED_OFFSET)
 
 
 def keyframe(poses) -> np.ndarray:
@@ -67,7 +73,7 @@ class Episode:
 def rollout(env: BimanualEnv, expert: Expert, seed: int) -> Episode:
     """Run the expert for one episode from ``env.reset(seed=seed)``."""
     observation, _ = env.reset(seed=seed)
-    expert.reset(np.random.default_rng(seed + 7919))
+    expert.reset(expert_rng(seed))
     actions, infos, success = [], [], False
     for _ in range(env.max_episode_steps):
         action = expert.act(observation)

@@ -20,6 +20,7 @@ from kstar_rl.geometry import frame_from_axes
 FINGER_HALF_THICKNESS = 0.012  # closed fingers' side face from the TCP along the push
 CLEARANCE = 0.05  # hands start this far behind the face
 MAX_STROKES = 8
+MIN_STROKE = 0.04  # a shorter stroke barely loads the servos and the 50 kg box stays put
 APPROACH_HEIGHT = 0.25  # above the table, before lowering behind the box
 
 
@@ -64,7 +65,8 @@ class PushBoxExpert(Expert):
             if remaining > 0.005 and self._strokes < MAX_STROKES:
                 self._strokes += 1
                 # both hands end the stroke on one line across the push: a turned box squares up
-                line = max(along) + min(remaining, self._rng.uniform(*self.stroke))
+                step = min(max(remaining, MIN_STROKE), self._rng.uniform(*self.stroke))
+                line = max(along) + step
                 return self._hands(
                     contacts, [line - a + self.lead for a in along], table + self._height
                 )
