@@ -38,6 +38,7 @@ from kstar_rl.robots import make_robot
 ACTION_MODES = ("keyframe", "joint")
 KEYFRAME_ARM_DIM = 8  # xyz, quaternion (w, x, y, z), gripper
 SETTLE_ON_RESET = 0.2  # s of physics after placing objects, so they rest on the table
+JOINT_STEPS_PER_KEYFRAME = 50  # joint mode's default limit: 1 s of control per keyframe step
 
 
 class BimanualEnv(gym.Env):
@@ -105,7 +106,7 @@ class BimanualEnv(gym.Env):
         if max_episode_steps is None:
             max_episode_steps = self.task.max_keyframe_steps
             if action_mode == "joint":
-                max_episode_steps *= 50
+                max_episode_steps *= JOINT_STEPS_PER_KEYFRAME
         self.max_episode_steps = int(max_episode_steps)
         self._tcp_sites = [self.model.site(f"{a}_tcp").id for a in self.robot.arm_names]
         self._action_low, self._action_high = self._action_bounds()
@@ -127,12 +128,7 @@ class BimanualEnv(gym.Env):
         A policy that predicts joint angles (KStar's joint head) or a planner passes them here.
         """
         if joints is not None:
-            joints = np.asarray(joints, dtype=np.float64)
-            if joints.shape != (self.robot.n_joints,) or not np.all(np.isfinite(joints)):
-                raise ValueError(
-                    f"IK posture must be finite with shape ({self.robot.n_joints},), "
-                    f"got {joints.shape}"
-                )
+            joints = as_finite_vector(joints, self.robot.n_joints, "IK posture")
         self.ik_posture = joints
 
     # -- spaces ----------------------------------------------------------------------------
