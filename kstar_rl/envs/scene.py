@@ -52,7 +52,8 @@ class SceneConfig:
         table_center: world position of the table top's centre (m).
         table_half_size: half extents of the table top in x, y (m) and its half thickness.
         table_friction: sliding friction of the table surface.
-        cameras: the six cameras by name.
+        floor_height: world z of the floor plane.
+        cameras: the six cameras by name (those the robot model already has may be left out).
         shadows: cast shadows (slow with software rendering).
         multisampling: offscreen anti-aliasing samples (0 = off, fastest).
     """
@@ -61,6 +62,7 @@ class SceneConfig:
     table_half_size: tuple[float, float, float]
     cameras: dict[str, WorldCamera | MountedCamera]
     table_friction: float = 0.6
+    floor_height: float = 0.0
     shadows: bool = False
     multisampling: int = 0
     light_pos: tuple[float, float, float] = (0.2, 0.0, 3.0)
@@ -86,7 +88,22 @@ PANDA_SCENE = SceneConfig(
     },
 )
 
-SCENES: dict[str, SceneConfig] = {"panda": PANDA_SCENE}
+# ALOHA keeps gym-aloha's frame: table top at z = 0 between the arms (x = -/+0.469, y = 0.5).
+# Its wrist cameras ship inside gym-aloha's arm model and are used as they are.
+ALOHA_SCENE = SceneConfig(
+    table_center=(0.0, 0.6, 0.0),
+    table_half_size=(0.6, 0.45, 0.025),
+    floor_height=-0.75,
+    light_pos=(0.0, 0.6, 2.0),
+    cameras={
+        "front": WorldCamera((0.0, 1.45, 0.65), (0.0, 0.5, 0.05)),
+        "overhead": WorldCamera((0.0, 0.6, 1.3), (0.0, 0.6, 0.0)),
+        "left_shoulder": WorldCamera((-0.75, 0.05, 0.6), (0.0, 0.55, 0.05)),
+        "right_shoulder": WorldCamera((0.75, 0.05, 0.6), (0.0, 0.55, 0.05)),
+    },
+)
+
+SCENES: dict[str, SceneConfig] = {"panda": PANDA_SCENE, "aloha": ALOHA_SCENE}
 
 
 def build_scene(robot: BimanualRobot, config: SceneConfig, resolution: int = 256) -> mujoco.MjSpec:
@@ -101,6 +118,7 @@ def build_scene(robot: BimanualRobot, config: SceneConfig, resolution: int = 256
         name="floor",
         type=mujoco.mjtGeom.mjGEOM_PLANE,
         size=[3, 3, 0.05],
+        pos=[0, 0, config.floor_height],
         rgba=[0.3, 0.32, 0.35, 1],
     )
     cx, cy, top = config.table_center
@@ -122,7 +140,11 @@ def build_scene(robot: BimanualRobot, config: SceneConfig, resolution: int = 256
         diffuse=[0.5, 0.5, 0.5],
     )
     for name in CAMERAS:
-        camera = config.cameras[name]
+        if spec.camera(name) is not None:  # the robot's own model already has it
+            continue
+        camera = config.cameras.get(name)
+        if camera is None:
+            raise ValueError(f"scene config and robot model both lack camera {name!r}")
         if isinstance(camera, WorldCamera):
             world.add_camera(
                 name=name,

@@ -65,6 +65,10 @@ def build_aloha_spec() -> mujoco.MjSpec:
     """MjSpec of the two ViperX arms alone, with gym-aloha's actuators and TCP bodies/sites."""
     spec = _source_spec()
     spec.modelname = "bimanual_aloha"
+    # gym-aloha takes inertia only from geom groups 4-5, so objects that scenes add (group 0)
+    # would be massless; every moving arm body has an explicit <inertial>, so only the static
+    # arm roots change.
+    spec.compiler.inertiagrouprange = [0, 5]
     keep = set(ARM_ROOTS.values())
     for body in list(spec.worldbody.bodies):
         if body.name not in keep:
