@@ -88,14 +88,24 @@ def look_at_quaternion(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return matrix_to_quaternion(np.stack([right, true_up, -forward], axis=1))
 
 
-def frame_from_axes(approach, fingers) -> np.ndarray:
-    """Rotation whose z axis is ``approach`` and y axis ``fingers`` (made orthogonal to it).
+def frame_from_axes(approach, fingers, approach_axis: int = 2, finger_axis: int = 1) -> np.ndarray:
+    """Rotation whose ``approach_axis`` column is ``approach`` and ``finger_axis`` column is
+    ``fingers`` (made orthogonal to it); the third completes a right-handed frame.
 
-    The TCP convention of the Panda hand: z points out of the fingers, y along their travel.
+    Defaults: the Panda hand (z out of the fingers, y along their travel); the ViperX gripper
+    approaches along x (``approach_axis=0``). Robots record theirs as ``BimanualRobot.tcp_axes``.
     """
-    z = np.asarray(approach, dtype=np.float64)
-    z = z / np.linalg.norm(z)
-    y = np.asarray(fingers, dtype=np.float64)
-    y = y - np.dot(y, z) * z
-    y /= np.linalg.norm(y)
-    return np.stack([np.cross(y, z), y, z], axis=1)
+    if approach_axis == finger_axis or {approach_axis, finger_axis} - {0, 1, 2}:
+        raise ValueError(
+            f"axes must be two different of 0, 1, 2, got {approach_axis}, {finger_axis}"
+        )
+    a = np.asarray(approach, dtype=np.float64)
+    a = a / np.linalg.norm(a)
+    f = np.asarray(fingers, dtype=np.float64)
+    f = f - np.dot(f, a) * a
+    f /= np.linalg.norm(f)
+    columns = [None, None, None]
+    columns[approach_axis], columns[finger_axis] = a, f
+    k = 3 - approach_axis - finger_axis
+    columns[k] = np.cross(columns[(k + 1) % 3], columns[(k + 2) % 3])
+    return np.stack(columns, axis=1)

@@ -126,4 +126,5 @@ def make_aloha() -> BimanualRobot:
         description_path=write_cached("bimanual_aloha", ".xml", kinematic_mjcf()),
         description_format="mjcf",
         workspace=np.asarray(ALOHA_WORKSPACE),
+        tcp_axes=(0, 1),  # gripper_link: x out of the jaws, fingers slide along y
     )

@@ -46,6 +46,9 @@ class BimanualRobot:
         description_path: the kinematic description loaded by PlaCo and pytorch-kinematics.
         description_format: ``"urdf"`` or ``"mjcf"``.
         workspace: ``[2, 3]`` lower/upper world bounds used to normalise and validate positions.
+        tcp_axes: (approach, finger travel) axis indices of the TCP frame: the Panda hand
+            approaches along z with fingers along y, the ViperX gripper along x with fingers
+            along y.
     """
 
     def __init__(
@@ -59,6 +62,7 @@ class BimanualRobot:
         description_path: Path,
         description_format: str,
         workspace: np.ndarray,
+        tcp_axes: tuple[int, int] = (2, 1),
     ):
         if description_format not in ("urdf", "mjcf"):
             raise ValueError(
@@ -69,6 +73,7 @@ class BimanualRobot:
         self.description_path = Path(description_path)
         self.description_format = description_format
         self.workspace = np.asarray(workspace, dtype=np.float64).reshape(2, 3)
+        self.tcp_axes = tuple(tcp_axes)
         model = self.model
         self.arms: dict[str, Arm] = {}
         for arm in ARMS:

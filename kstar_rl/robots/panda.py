@@ -150,4 +150,5 @@ def make_panda() -> BimanualRobot:
         description_path=write_cached("bimanual_panda", ".urdf", bimanual_urdf()),
         description_format="urdf",
         workspace=np.asarray(PANDA_WORKSPACE),
+        tcp_axes=(2, 1),  # panda_hand_tcp: z out of the fingers, fingers slide along y
     )

@@ -82,8 +82,11 @@ def test_unreachable_arm_stays_and_is_reported(env):
     obs, _ = env.reset(seed=5)
     action = np.concatenate([obs["tcp_pose"][0], [1.0], obs["tcp_pose"][1], [1.0]]).astype(float)
     lo, hi = env.robot.workspace
-    # the right arm's target: the far corner of the workspace, pointing up (out of reach)
-    action[8:15] = [hi[0], hi[1], lo[2], 0.0, 0.0, 1.0, 0.0]
+    # the right arm's target: the workspace corner farthest from its base, at the bottom
+    base = np.asarray(env.robot.arms["right"].base_pose.position)
+    corners = [(x, y) for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]
+    x, y = max(corners, key=lambda c: np.hypot(c[0] - base[0], c[1] - base[1]))
+    action[8:15] = [x, y, lo[2], 0.0, 0.0, 1.0, 0.0]
     joints_before = obs["joint_pos"].copy()
     obs2, _, _, _, info = env.step(action)
     assert info["ik_failure"].tolist() == [False, True]

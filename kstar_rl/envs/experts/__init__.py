@@ -1,12 +1,14 @@
 """Scripted experts, one per task, and the rollout that records demonstrations."""
 
+from kstar_rl.envs.experts.aloha_handover_item_easy import AlohaHandoverItemExpert
 from kstar_rl.envs.experts.base import Episode, Expert, keyframe, rollout
 from kstar_rl.envs.experts.handover_item_easy import HandoverItemExpert
 from kstar_rl.envs.experts.lift_ball import LiftBallExpert
 from kstar_rl.envs.experts.push_box import PushBoxExpert
 
 EXPERTS: dict[str, type[Expert]] = {
-    e.task_name: e for e in (LiftBallExpert, PushBoxExpert, HandoverItemExpert)
+    e.task_name: e
+    for e in (LiftBallExpert, PushBoxExpert, HandoverItemExpert, AlohaHandoverItemExpert)
 }
 
 

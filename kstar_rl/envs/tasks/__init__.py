@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 from kstar_rl.envs.task import Task
+from kstar_rl.envs.tasks.aloha_handover_item_easy import AlohaHandoverItemEasy
 from kstar_rl.envs.tasks.handover_item_easy import HandoverItemEasy
 from kstar_rl.envs.tasks.lift_ball import LiftBall
 from kstar_rl.envs.tasks.push_box import PushBox
 
-TASKS: dict[str, type[Task]] = {t.name: t for t in (LiftBall, PushBox, HandoverItemEasy)}
+TASKS: dict[str, type[Task]] = {
+    t.name: t for t in (LiftBall, PushBox, HandoverItemEasy, AlohaHandoverItemEasy)
+}
 
 
 def make_task(name: str) -> Task:
