@@ -94,6 +94,7 @@ class KeyframeController:
         self._finger_index = np.array([self.finger_qpos[a] for a in robot.arm_names])
         self._finger_closed, self._finger_span = np.array(closed), np.array(opened) - closed
         self.groups = geom_groups(model, robot)
+        self.redundant = min(len(a.joint_names) for a in robot.arms.values()) > 6
 
     # -- state -----------------------------------------------------------------------------
     def joint_positions(self) -> np.ndarray:
@@ -129,11 +130,13 @@ class KeyframeController:
         """Move to the TCP ``targets`` (arm -> (position, unit quaternion)), then set the
         grippers to ``openings`` [2] and settle. ``on_control_step`` returning True stops.
 
-        IK starts from the current joints, or from ``posture`` when one is given (which also
-        pulls the solution softly toward it: it picks among redundant solutions)."""
+        IK starts from the current joints, or from ``posture`` when one is given; on arms with
+        more than 6 joints the posture also pulls softly (it picks among redundant solutions)."""
         cfg = self.config
         start = self.joint_positions()
-        result = self.ik.solve(targets, start, seed=posture, posture=posture)
+        # a soft pull only helps a redundant arm choose; on a 6-joint arm it fights the pose
+        pull = posture if self.redundant else None
+        result = self.ik.solve(targets, start, seed=posture, posture=pull)
         report = ExecutionReport(ik_failure=~result.success)
         goal = result.joints  # failed arms keep their current joints
         duration = 1.875 * float(np.max(np.abs(goal - start))) / cfg.max_joint_speed
