@@ -14,7 +14,8 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from kstar_rl.envs.scene import SceneConfig
+from kstar_rl.envs.scene import SceneConfig, geom_groups
+from kstar_rl.robots import BimanualRobot
 
 
 @dataclass(frozen=True)
@@ -157,6 +158,19 @@ def geom_mask(model: mujoco.MjModel, geom_ids) -> np.ndarray:
     mask = np.zeros(model.ngeom, dtype=bool)
     mask[np.asarray(geom_ids, dtype=int)] = True
     return mask
+
+
+def finger_masks(model: mujoco.MjModel, robot: BimanualRobot, arm: str) -> list[np.ndarray]:
+    """One geom mask per finger of ``arm``: the geoms of each body that a gripper joint moves."""
+    return [
+        geom_mask(model, np.flatnonzero(model.geom_bodyid == model.joint(joint).bodyid[0]))
+        for joint in robot.arms[arm].gripper_joint_names
+    ]
+
+
+def arm_mask(model: mujoco.MjModel, robot: BimanualRobot, arm: str) -> np.ndarray:
+    """Mask of every geom of ``arm`` (links, hand and fingers)."""
+    return geom_groups(model, robot) == robot.arm_names.index(arm) + 1
 
 
 def touching(data: mujoco.MjData, mask_a: np.ndarray, mask_b: np.ndarray) -> bool:

@@ -39,9 +39,7 @@ def test_spaces_and_reset(env):
 
 def test_objects_rest_on_the_table_after_reset(env):
     obs, _ = env.reset(seed=1)
-    env.reset(seed=1)
-    mujoco_ok = np.all(obs["object_state"][:, 2] > env.task.table_height)
-    assert mujoco_ok
+    assert np.all(obs["object_state"][:, 2] > env.task.table_height)
     # objects are at rest: the reset settled them
     assert np.abs(env.data.qvel).max() < 0.05
 

@@ -10,7 +10,16 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from kstar_rl.envs.task import Task, add_free_body, geom_mask, set_free_pose, touching
+from kstar_rl.envs.task import (
+    Task,
+    add_free_body,
+    arm_mask,
+    finger_masks,
+    geom_mask,
+    set_free_pose,
+    touching,
+)
+from kstar_rl.robots import make_robot
 
 BLOCK_HALF = 0.02  # a 4 cm cube
 BLOCK_MASS = 0.05
@@ -42,15 +51,9 @@ class AlohaHandoverItemEasy(Task):
     def bind(self, model):
         super().bind(model)
         self._block = geom_mask(model, [model.geom("block").id])
-        self._left_fingers = [
-            geom_mask(model, [model.geom(f"vx300s_left/10_{side}_gripper_finger").id])
-            for side in ("left", "right")
-        ]
-        right_root = model.body("vx300s_right").id
-        right = [
-            g for g in range(model.ngeom) if model.body_rootid[model.geom_bodyid[g]] == right_root
-        ]
-        self._right_arm = geom_mask(model, right)
+        robot = make_robot(self.robot)
+        self._left_fingers = finger_masks(model, robot, "left")
+        self._right_arm = arm_mask(model, robot, "right")
 
     def place(self, model, data, rng):
         set_free_pose(

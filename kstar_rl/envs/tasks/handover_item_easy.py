@@ -11,7 +11,15 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from kstar_rl.envs.task import Task, add_free_body, geom_mask, set_free_pose, touching
+from kstar_rl.envs.task import (
+    Task,
+    add_free_body,
+    finger_masks,
+    geom_mask,
+    set_free_pose,
+    touching,
+)
+from kstar_rl.robots import make_robot
 
 ITEM_HALF = np.array([0.02, 0.02, 0.04])  # 0.04 x 0.04 x 0.08
 ITEM_MASS = 0.128
@@ -43,13 +51,8 @@ class HandoverItemEasy(Task):
     def bind(self, model):
         super().bind(model)
         self._item = geom_mask(model, [model.geom("item").id])
-        self._fingers = {
-            arm: [
-                geom_mask(model, np.flatnonzero(model.geom_bodyid == model.body(body).id))
-                for body in (f"{arm}_panda_leftfinger", f"{arm}_panda_rightfinger")
-            ]
-            for arm in ("left", "right")
-        }
+        robot = make_robot(self.robot)
+        self._fingers = {arm: finger_masks(model, robot, arm) for arm in robot.arm_names}
 
     def place(self, model, data, rng):
         local = rng.uniform(-(REGION_HALF - REGION_MARGIN), REGION_HALF - REGION_MARGIN)
