@@ -1,0 +1,74 @@
+"""Lazy row reads from Zarr arrays with a bounded cache of decoded chunks.
+
+Zarr decodes whole chunks, and every read call costs about a millisecond of overhead, so
+reading 64 scattered rows of a low-dimensional key row by row would decode the same chunk 64
+times. `ChunkedReader` decodes each needed chunk once and keeps the most recently used ones
+within a byte budget: low-dimensional keys (a few 1 MiB chunks) end up resident, while image
+frames (one chunk each) are read on demand and evicted, so memory stays flat however large the
+store.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import zarr
+
+
+class ChunkedReader:
+    """Reads rows (axis 0) of several arrays, caching decoded chunks under one byte budget."""
+
+    def __init__(self, max_bytes: int):
+        if max_bytes < 0:
+            raise ValueError(f"max_bytes must be >= 0, got {max_bytes}")
+        self.max_bytes = int(max_bytes)
+        self._chunks: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
+        self._bytes = 0
+
+    @property
+    def cached_bytes(self) -> int:
+        return self._bytes
+
+    def clear(self) -> None:
+        self._chunks.clear()
+        self._bytes = 0
+
+    def read(self, name: str, array: zarr.Array, rows: np.ndarray) -> np.ndarray:
+        """``array[rows]`` for sorted, unique, in-range ``rows``."""
+        rows = np.asarray(rows, dtype=np.int64)
+        step = array.chunks[0]
+        chunk_bytes = step * int(np.prod(array.shape[1:], dtype=np.int64)) * array.dtype.itemsize
+        if step == 1 or chunk_bytes * 4 > self.max_bytes:
+            # one frame per chunk (images) or chunks too big to keep: read just these rows
+            return array.get_orthogonal_selection((rows,)) if len(rows) else self._empty(array)
+        out = np.empty((len(rows), *array.shape[1:]), dtype=array.dtype)
+        chunk_ids = rows // step
+        for chunk in np.unique(chunk_ids).tolist():
+            where = np.flatnonzero(chunk_ids == chunk)
+            block = self._chunk(name, array, chunk, step)
+            out[where] = block[rows[where] - chunk * step]
+        return out
+
+    def _chunk(self, name: str, array: zarr.Array, chunk: int, step: int) -> np.ndarray:
+        key = (name, chunk)
+        block = self._chunks.get(key)
+        if block is not None:
+            self._chunks.move_to_end(key)
+            return block
+        block = array[chunk * step : min((chunk + 1) * step, array.shape[0])]
+        self._chunks[key] = block
+        self._bytes += block.nbytes
+        while self._bytes > self.max_bytes and len(self._chunks) > 1:
+            _, evicted = self._chunks.popitem(last=False)
+            self._bytes -= evicted.nbytes
+        return block
+
+    def invalidate(self, name: str, from_row: int, step: int) -> None:
+        """Forget cached chunks of ``name`` that hold rows >= ``from_row`` (after a write)."""
+        for key in [k for k in self._chunks if k[0] == name and (k[1] + 1) * step > from_row]:
+            self._bytes -= self._chunks.pop(key).nbytes
+
+    @staticmethod
+    def _empty(array: zarr.Array) -> np.ndarray:
+        return np.empty((0, *array.shape[1:]), dtype=array.dtype)

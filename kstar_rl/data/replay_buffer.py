@@ -1,0 +1,43 @@
+"""`keyframe_replay_buffer`: a demonstration store wired for keyframe training."""
+
+from __future__ import annotations
+
+import os
+
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
+from torchrl.envs.transforms import Compose, Transform
+
+from kstar_rl.data.episode_writer import EpisodeWriter
+from kstar_rl.data.windows import KeyframeWindow, KeyframeWindowSampler
+from kstar_rl.data.zarr_storage import ZarrStorage, as_batch
+
+
+def keyframe_replay_buffer(
+    storage: ZarrStorage | str | os.PathLike,
+    batch_size: int = 64,
+    history: int = 2,
+    chunk: int = 2,
+    *,
+    cache: bool = True,
+    transforms: list[Transform] | None = None,
+    prefetch: int | None = None,
+) -> TensorDictReplayBuffer:
+    """A replay buffer whose ``sample()`` is a batch of keyframe windows.
+
+    Each sample has ``("observation", key)`` ``[B, history + 1, ...]``, ``action`` and
+    ``target_joint_pos`` ``[B, chunk, ...]``, ``history_is_pad`` and ``action_is_pad``.
+    ``transforms`` run after the window is shaped (normalisation, graph features ...).
+    """
+    if not isinstance(storage, ZarrStorage):
+        storage = ZarrStorage(storage, mode="r", cache=cache)
+    writer = ImmutableDatasetWriter() if storage.mode == "r" else EpisodeWriter()
+    return TensorDictReplayBuffer(
+        storage=storage,
+        sampler=KeyframeWindowSampler(history, chunk),
+        writer=writer,
+        transform=Compose(KeyframeWindow(history, chunk), *(transforms or [])),
+        batch_size=batch_size,
+        prefetch=prefetch,
+        collate_fn=as_batch,
+    )

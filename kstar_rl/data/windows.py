@@ -1,0 +1,185 @@
+"""Keyframe training windows: a TorchRL sampler and the transform that shapes its samples.
+
+A training sample is anchored at a keyframe observation (the episode's first frame counts as
+keyframe 0): the observations of the anchor and of its ``history`` previous keyframes, and as
+targets the next ``chunk`` keyframes' actions and joint angles. At episode edges the window
+repeats the first keyframe (history) or the last one (targets), the way ``CatFrames`` pads,
+and says so in ``history_is_pad`` / ``action_is_pad``.
+
+`KeyframeWindowSampler` returns ``[B, history + 1 + chunk]`` storage rows with the two masks in
+its info (which ``TensorDictReplayBuffer`` writes into the sample); `KeyframeWindow` turns the
+``[B, W]`` frames into the ``[B]`` sample the loss reads. `keyframe_replay_buffer` wires both.
+
+Timeline (history 2, chunk 2; k = the anchor keyframe)::
+
+    frames:   K[k-2]  K[k-1]  K[k]  |  K[k+1]  K[k+2]
+    sample:   ("observation", key)[:, 0..2]  |  action[:, 0..1], target_joint_pos[:, 0..1]
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import NestedKey, TensorDict, TensorDictBase
+from torchrl.data.replay_buffers.samplers import Sampler
+from torchrl.envs.transforms import Transform
+
+OBSERVATION_KEYS = ("joint_pos", "joint_vel", "gripper", "tcp_pose", "object_state")
+IMAGE_GROUPS = ("rgb", "depth", "points")
+
+
+class KeyframeWindowSampler(Sampler):
+    """Uniform samples of keyframe windows from a storage that knows its keyframes.
+
+    Args:
+        history: previous keyframe observations per sample (n; 0, 1, 2 ...).
+        chunk: future keyframe actions per sample (m >= 1).
+
+    The storage needs ``n_episodes``, ``episode_bounds(e)`` and ``keyframes(e)`` (a
+    `ZarrStorage` has them). The window table is rebuilt when the storage changes.
+    """
+
+    def __init__(self, history: int = 2, chunk: int = 2):
+        super().__init__()
+        if history < 0 or chunk < 1:
+            raise ValueError(f"history must be >= 0 and chunk >= 1, got {history}, {chunk}")
+        self.history, self.chunk = int(history), int(chunk)
+        self._table: tuple | None = None
+        self._table_key: tuple | None = None
+
+    @property
+    def window(self) -> int:
+        return self.history + 1 + self.chunk
+
+    def windows(self, storage) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """All windows: rows ``[A, W]``, ``history_is_pad [A, n+1]``, ``action_is_pad [A, m]``."""
+        key = (id(storage), len(storage), storage._mutation_revision)
+        if self._table_key != key:
+            self._table = self._build(storage)
+            self._table_key = key
+        return self._table
+
+    def _build(self, storage) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        n, m = self.history, self.chunk
+        rows, history_pad, action_pad = [], [], []
+        for episode in range(storage.n_episodes):
+            start, _ = storage.episode_bounds(episode)
+            keyframes = storage.keyframes(episode)
+            sequence = np.concatenate([[start], keyframes[keyframes > start]]).astype(np.int64)
+            last = len(sequence) - 1
+            for j in range(last):  # every keyframe with a next one is an anchor
+                past = np.arange(j - n, j + 1)
+                future = np.arange(j + 1, j + 1 + m)
+                rows.append(sequence[np.concatenate([past.clip(0), future.clip(max=last)])])
+                history_pad.append(past < 0)
+                action_pad.append(future > last)
+        if not rows:
+            raise RuntimeError("the storage holds no keyframe window (no episode with keyframes)")
+        return (
+            torch.as_tensor(np.stack(rows)),
+            torch.as_tensor(np.stack(history_pad)),
+            torch.as_tensor(np.stack(action_pad)),
+        )
+
+    def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
+        rows, history_pad, action_pad = self.windows(storage)
+        generator = getattr(storage, "_rng", None)
+        pick = torch.randint(len(rows), (batch_size,), generator=generator)
+        return rows[pick], {"history_is_pad": history_pad[pick], "action_is_pad": action_pad[pick]}
+
+    def _empty(self) -> None:
+        self._table = self._table_key = None
+
+    def dumps(self, path):
+        """Stateless: the windows follow from the storage."""
+
+    def loads(self, path):
+        """Stateless: the windows follow from the storage."""
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"history": self.history, "chunk": self.chunk}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if (state_dict["history"], state_dict["chunk"]) != (self.history, self.chunk):
+            raise ValueError(
+                f"state_dict is for history {state_dict['history']}, chunk {state_dict['chunk']}; "
+                f"this sampler has {self.history}, {self.chunk}"
+            )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(history={self.history}, chunk={self.chunk})"
+
+
+class KeyframeWindow(Transform):
+    """``[B, n+1+m]`` window frames -> the ``[B]`` training sample.
+
+    Out keys: ``("observation", key)`` ``[B, n+1, ...]`` for each observation key (oldest
+    first, the anchor last), ``action`` ``[B, m, 8 * n_arms]`` (per arm: measured TCP position,
+    (w, x, y, z) quaternion, gripper command at the target keyframe: the env's keyframe action)
+    and ``target_joint_pos`` ``[B, m, n_joints]`` (for the kinematic loss). Image groups
+    present in the frames (``rgb``, ``depth``, ``points``) are observations too.
+
+    A replay-buffer transform only: it changes the batch shape, so it does not run in an env.
+    """
+
+    def __init__(
+        self,
+        history: int = 2,
+        chunk: int = 2,
+        observation_keys: tuple[str, ...] = OBSERVATION_KEYS,
+        pose_key: NestedKey = "tcp_pose",
+        gripper_key: NestedKey = "gripper_command",
+        joint_key: NestedKey = "joint_pos",
+        out_action_key: NestedKey = "action",
+        out_joint_key: NestedKey = "target_joint_pos",
+    ):
+        super().__init__(in_keys=[], out_keys=[])
+        if history < 0 or chunk < 1:
+            raise ValueError(f"history must be >= 0 and chunk >= 1, got {history}, {chunk}")
+        self.history, self.chunk = int(history), int(chunk)
+        self.observation_keys = tuple(observation_keys)
+        self.pose_key, self.gripper_key, self.joint_key = pose_key, gripper_key, joint_key
+        self.out_action_key, self.out_joint_key = out_action_key, out_joint_key
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        window = self.history + 1 + self.chunk
+        if tensordict.ndim != 2 or tensordict.shape[1] != window:
+            raise ValueError(
+                f"KeyframeWindow(history={self.history}, chunk={self.chunk}) needs frames of "
+                f"shape [B, {window}], got {list(tensordict.shape)}"
+            )
+        for key in (self.pose_key, self.gripper_key, self.joint_key, *self.observation_keys):
+            if key not in tensordict.keys(include_nested=True):
+                raise KeyError(
+                    f"window frames lack {key!r} (have {sorted(map(str, tensordict.keys()))})"
+                )
+        past = slice(0, self.history + 1)
+        future = slice(self.history + 1, window)
+        observation = TensorDict({}, batch_size=tensordict.shape[:1])
+        for key in self.observation_keys:
+            observation.set(key, tensordict.get(key)[:, past])
+        for group in IMAGE_GROUPS:
+            if group in tensordict.keys():
+                observation.set(group, tensordict.get(group)[:, past])
+        pose = tensordict.get(self.pose_key)[:, future]  # [B, m, arms, 7]
+        gripper = tensordict.get(self.gripper_key)[:, future].to(pose.dtype)  # [B, m, arms]
+        action = torch.cat([pose, gripper.unsqueeze(-1)], dim=-1).flatten(-2)
+        out = TensorDict(
+            {
+                "observation": observation,
+                self.out_action_key: action,
+                self.out_joint_key: tensordict.get(self.joint_key)[:, future],
+            },
+            batch_size=tensordict.shape[:1],
+        )
+        return out
+
+    def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
+        raise RuntimeError(
+            "KeyframeWindow shapes replay-buffer samples; in an env, build history with CatFrames"
+        )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(history={self.history}, chunk={self.chunk})"
