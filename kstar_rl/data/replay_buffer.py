@@ -9,7 +9,7 @@ from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 from torchrl.envs.transforms import Compose, Transform
 
 from kstar_rl.data.episode_writer import EpisodeWriter
-from kstar_rl.data.windows import KeyframeWindow, KeyframeWindowSampler
+from kstar_rl.data.windows import OBSERVATION_KEYS, KeyframeWindow, KeyframeWindowSampler
 from kstar_rl.data.zarr_storage import ZarrStorage, as_batch
 
 
@@ -20,6 +20,7 @@ def keyframe_replay_buffer(
     chunk: int = 2,
     *,
     cache: bool = True,
+    observation_keys: tuple[str, ...] = OBSERVATION_KEYS,
     transforms: list[Transform] | None = None,
     prefetch: int | None = None,
 ) -> TensorDictReplayBuffer:
@@ -36,7 +37,7 @@ def keyframe_replay_buffer(
         storage=storage,
         sampler=KeyframeWindowSampler(history, chunk),
         writer=writer,
-        transform=Compose(KeyframeWindow(history, chunk), *(transforms or [])),
+        transform=Compose(KeyframeWindow(history, chunk, observation_keys), *(transforms or [])),
         batch_size=batch_size,
         prefetch=prefetch,
         collate_fn=as_batch,

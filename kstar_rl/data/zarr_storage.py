@@ -11,7 +11,8 @@ into memory, for small datasets). Local paths and any fsspec URL that zarr opens
 Example:
     >>> from torchrl.data import ReplayBuffer, SliceSampler
     >>> storage = ZarrStorage("data/demos/lift_ball.zarr", cache=True)
-    >>> sampler = SliceSampler(slice_len=8, ends=storage.episode_end_mask(), cache_values=True)
+    >>> sampler = SliceSampler(slice_len=8, ends=storage.episode_end_mask(), cache_values=True,
+    ...                        truncated_key=None, init_key=None)  # None: no extra reads
     >>> rb = ReplayBuffer(storage=storage, sampler=sampler, batch_size=64, collate_fn=as_batch)
 
 ``get`` already returns a batched TensorDict, so replay buffers take ``collate_fn=as_batch``.

@@ -1,0 +1,156 @@
+"""Collecting expert demonstrations into a store: parallel, resumable, failures recorded.
+
+Seeds are tried in increasing order from ``first_seed``; a seed whose episode is already in the
+store, or that failed before, is skipped, so rerunning after an interruption goes on where the
+last committed episode left off. Rollouts run in worker processes; the parent alone writes,
+in seed order, so a collection is the same whatever the number of workers. Only successful
+episodes are stored; a failed one, or one whose rollout raised, is recorded in the store's
+``collection`` attribute with its reason and collection goes on.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+
+from kstar_rl.data.episodes import episode_frames
+from kstar_rl.data.zarr_storage import ZarrStorage
+from kstar_rl.envs import BimanualEnv
+from kstar_rl.envs.controller import ControllerConfig
+from kstar_rl.envs.experts import make_expert, rollout
+from kstar_rl.envs.tasks import make_task
+
+MAX_ROUNDS = 100  # give up when this many rounds of seeds commit nothing new
+
+
+@dataclass(frozen=True)
+class CollectionConfig:
+    task: str
+    episodes: int
+    first_seed: int = 0
+    workers: int = 1
+    cameras: tuple[str, ...] = ()
+    image_size: int = 128
+    depth: bool = False
+
+
+@dataclass
+class CollectionReport:
+    committed: int  # episodes in the store at the end
+    added: int  # episodes this run committed
+    failed: dict[int, str] = field(default_factory=dict)  # this run's failed seeds -> reason
+    seconds: float = 0.0
+
+
+_WORKER_ENV: dict = {}
+
+
+def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]:
+    """One expert rollout in a worker: (seed, frames or None, failure reason)."""
+    try:
+        if _WORKER_ENV.get("config") != config:
+            env = BimanualEnv(
+                config.task,
+                cameras=config.cameras,
+                image_size=config.image_size,
+                depth=config.depth,
+                record=True,
+            )
+            _WORKER_ENV.update(config=config, env=env, expert=make_expert(env))
+        episode = rollout(_WORKER_ENV["env"], _WORKER_ENV["expert"], seed)
+        if not episode.success:
+            return seed, None, f"expert failed after {episode.keyframe_steps} keyframes"
+        return seed, episode_frames(episode), ""
+    except Exception as error:  # a bad episode is recorded, never fatal
+        return seed, None, f"{type(error).__name__}: {error}"
+
+
+def store_attributes(task: str) -> dict:
+    """The dataset attributes of a new store for ``task``."""
+    spec = make_task(task)
+    return {
+        "robot": spec.robot,
+        "task": task,
+        "instruction": spec.instruction,
+        "control_rate": round(1.0 / ControllerConfig().control_dt),
+    }
+
+
+def collect(
+    store: str,
+    config: CollectionConfig,
+    progress: Callable[[int, int], None] | None = None,
+) -> CollectionReport:
+    """Fill ``store`` up to ``config.episodes`` successful episodes of ``config.task``.
+
+    ``progress(committed, failed)`` is called after every seed.
+    """
+    if config.episodes < 0 or config.workers < 1:
+        raise ValueError(
+            f"episodes must be >= 0 and workers >= 1, got {config.episodes}, {config.workers}"
+        )
+    started = time.perf_counter()
+    storage = ZarrStorage(store, mode="a", attributes=store_attributes(config.task))
+    if storage.attributes["task"] != config.task:
+        raise ValueError(
+            f"{store!r} holds {storage.attributes['task']!r} demonstrations, not {config.task!r}"
+        )
+    history = dict(storage.attributes.get("collection", {}))
+    known_failures = {int(s): r for s, r in history.get("failed_seeds", {}).items()}
+    done = set(storage.episode_seeds.tolist()) | set(known_failures)
+    report = CollectionReport(committed=storage.n_episodes, added=0)
+    pool = _pool(config.workers)
+    try:
+        for _ in range(MAX_ROUNDS):
+            needed = config.episodes - storage.n_episodes
+            if needed <= 0:
+                break
+            seeds = list(_untried(config.first_seed, done, needed + config.workers))
+            results = (
+                pool.imap(_star_record, [(config, s) for s in seeds])
+                if pool
+                else (_record(config, s) for s in seeds)
+            )
+            for seed, frames, reason in results:
+                done.add(seed)
+                if storage.n_episodes >= config.episodes:
+                    continue  # an extra rollout of this round: not needed
+                if frames is None:
+                    report.failed[seed] = reason
+                else:
+                    storage.append_episode(frames, seed=seed)
+                    report.added += 1
+                if progress:
+                    progress(storage.n_episodes, len(report.failed))
+            known_failures.update(report.failed)
+            storage.set_attributes(
+                collection={"failed_seeds": {str(s): r for s, r in known_failures.items()}}
+            )
+    finally:
+        if pool:
+            pool.terminate()
+    report.committed = storage.n_episodes
+    report.seconds = time.perf_counter() - started
+    return report
+
+
+def _star_record(args: tuple[CollectionConfig, int]) -> tuple[int, dict | None, str]:
+    return _record(*args)
+
+
+def _untried(first: int, done: set[int], count: int) -> Iterator[int]:
+    seed = first
+    while count > 0:
+        if seed not in done:
+            yield seed
+            count -= 1
+        seed += 1
+
+
+def _pool(workers: int):
+    if workers == 1:
+        return None
+    # spawn: each worker starts its own MuJoCo / GL state instead of inheriting the parent's
+    return multiprocessing.get_context("spawn").Pool(workers)

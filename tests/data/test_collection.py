@@ -1,0 +1,109 @@
+"""Collecting expert demonstrations: contents, failures, resume, and a real kill -9."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from kstar_rl.data import ZarrStorage, episode_frames
+from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.envs import BimanualEnv
+from kstar_rl.envs.experts import make_expert, rollout
+
+ROOT = Path(__file__).resolve().parents[2]
+LIFT_BALL_FAILING_SEED = 56  # the one seed of 0..99 the lift_ball expert fails (docs/tasks.md)
+
+
+def test_episode_frames_mark_the_action_taken_at_each_frame():
+    env = BimanualEnv("lift_ball", record=True)
+    episode = rollout(env, make_expert(env), 0)
+    frames = episode_frames(episode)
+    ends = episode.trajectory["keyframe_ends"]
+    assert frames["joint_pos"].dtype == np.float32 and frames["time"].dtype == np.float64
+    np.testing.assert_array_equal(frames["action"][0], episode.actions[0])
+    np.testing.assert_array_equal(frames["action"][ends[0]], episode.actions[1])
+    np.testing.assert_array_equal(frames["action"][ends[0] - 1], episode.actions[0])
+    np.testing.assert_array_equal(frames["action"][-1], episode.actions[-1])
+
+
+def test_collect_keeps_successes_records_failures_and_resumes(tmp_path):
+    store = str(tmp_path / "lift_ball.zarr")
+    config = CollectionConfig("lift_ball", episodes=2, first_seed=LIFT_BALL_FAILING_SEED)
+    report = collect(store, config)
+    assert report.added == 2 and report.committed == 2
+    assert list(report.failed) == [LIFT_BALL_FAILING_SEED]
+    storage = ZarrStorage(store)
+    assert storage.episode_seeds.tolist() == [57, 58]
+    assert storage.attributes["task"] == "lift_ball" and storage.attributes["control_rate"] == 50
+    assert storage.attributes["instruction"] == "Lift the ball."
+    assert "56" in storage.attributes["collection"]["failed_seeds"]
+    assert len(storage.keyframes(0)) >= 3
+    more = collect(store, CollectionConfig("lift_ball", 3, first_seed=LIFT_BALL_FAILING_SEED))
+    assert more.added == 1 and not more.failed  # 56 is known to fail: not retried
+    assert ZarrStorage(store).episode_seeds.tolist() == [57, 58, 59]
+    with pytest.raises(ValueError, match="holds 'lift_ball' demonstrations, not 'push_box'"):
+        collect(store, CollectionConfig("push_box", 1))
+
+
+def test_kill_9_loses_no_committed_episode_and_collection_resumes(tmp_path):
+    out = tmp_path / "demos"
+    store = str(out / "lift_ball.zarr")
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "collect_demos.py"),
+        "--tasks",
+        "lift_ball",
+        "--episodes",
+        "40",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    child = subprocess.Popen(
+        command,
+        cwd=ROOT,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    seen, deadline = None, time.monotonic() + 240
+    try:
+        while time.monotonic() < deadline and child.poll() is None:
+            try:
+                storage = ZarrStorage(store)
+            except Exception:  # not created yet
+                time.sleep(0.2)
+                continue
+            if storage.n_episodes >= 3:
+                seen = storage.get(slice(0, len(storage))), storage.episode_seeds
+                os.kill(child.pid, signal.SIGKILL)  # mid-collection: the next episode is on its way
+                break
+            time.sleep(0.1)
+    finally:
+        if child.poll() is None:
+            child.kill()
+        child.wait()
+    assert seen is not None, child.stderr.read().decode()[-2000:]
+    assert child.returncode == -signal.SIGKILL
+    frames, seeds = seen
+    after = ZarrStorage(store)
+    assert after.n_episodes >= len(seeds)
+    assert after.episode_seeds[: len(seeds)].tolist() == seeds.tolist()
+    kept = after.get(slice(0, len(frames)))
+    for key in ("joint_pos", "tcp_pose", "action"):
+        np.testing.assert_array_equal(kept[key].numpy(), frames[key].numpy(), err_msg=key)
+    target = after.n_episodes + 1
+    report = collect(store, CollectionConfig("lift_ball", target))
+    assert report.committed == target and report.added == 1
+    resumed = ZarrStorage(store)
+    assert resumed.episode_seeds.tolist() == list(range(target))  # no seed twice, none skipped
+    np.testing.assert_array_equal(
+        resumed.get(slice(0, len(frames)))["joint_pos"].numpy(), frames["joint_pos"].numpy()
+    )

@@ -1,0 +1,99 @@
+"""Keyframe discovery: synthetic minimum-jerk demonstrations and real expert rollouts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from kstar_rl.data import KeyframeRule, discover_keyframes
+from kstar_rl.envs import BimanualEnv
+from kstar_rl.envs.experts import make_expert, rollout
+
+DT = 0.02
+
+
+def min_jerk_demo(segments, n_joints=3, settle=10):
+    """Dense (vel, pos, gripper) of segments ``(joint target, seconds, gripper state)``.
+
+    Returns the frames and the index of each segment's last frame (the commanded keyframe).
+    """
+    position = np.zeros(n_joints)
+    gripper = np.ones(2)
+    vel, pos, grip, ends = [np.zeros(n_joints)], [position.copy()], [gripper.copy()], []
+    for target, seconds, state in segments:
+        target = np.asarray(target, float)
+        gripper = np.asarray(state, float)
+        steps = round(seconds / DT)
+        for k in range(1, steps + 1):
+            s = k / steps
+            pos.append(position + (target - position) * (10 * s**3 - 15 * s**4 + 6 * s**5))
+            vel.append((target - position) * (30 * s**2 - 60 * s**3 + 30 * s**4) / seconds)
+            grip.append(gripper.copy())
+        for _ in range(settle):
+            pos.append(target.copy())
+            vel.append(np.zeros(n_joints))
+            grip.append(gripper.copy())
+        position = target
+        ends.append(len(pos) - 1)
+    return np.array(vel), np.array(pos), np.array(grip), ends
+
+
+def test_one_keyframe_per_stop_and_per_gripper_action():
+    segments = [
+        ([0.8, -0.4, 0.3], 2.0, [1, 1]),  # reach
+        ([0.8, -0.4, 0.3], 0.5, [0, 1]),  # close the left gripper in place
+        ([0.2, 0.1, 0.6], 1.5, [0, 1]),  # carry
+        ([0.2, 0.1, 0.6], 0.5, [1, 1]),  # release
+    ]
+    vel, pos, grip, commanded = min_jerk_demo(segments)
+    keyframes = discover_keyframes(vel, pos, grip)
+    assert len(keyframes) == len(commanded)
+    offsets = keyframes - np.array(commanded)
+    assert keyframes[-1] == len(vel) - 1
+    # at rest just before moving on (one frame early before a gripper change: its i+1 window)
+    assert np.all((offsets >= -1) & (offsets <= 2)), offsets
+
+
+def test_literal_rule_would_fire_repeatedly_but_runs_give_one_keyframe():
+    vel, pos, grip, _ = min_jerk_demo([([1.0, 0.0, 0.0], 3.0, [1, 1])], settle=40)
+    slow = np.abs(vel).max(axis=1) <= KeyframeRule().velocity_threshold
+    assert slow.sum() > 20  # many "stopped" frames: the literal PerAct2 rule fires every 4
+    assert discover_keyframes(vel, pos, grip).tolist() == [len(vel) - 1]
+
+
+def test_transient_stop_and_tiny_motions_are_not_keyframes():
+    vel, pos, grip, _ = min_jerk_demo(
+        [
+            ([1.0, 0.0, 0.0], 2.0, [1, 1]),
+            ([1.0, 0.0, 0.005], 0.5, [1, 1]),
+            ([0.0, 1.0, 0.0], 2.0, [1, 1]),
+        ]
+    )
+    keyframes = discover_keyframes(vel, pos, grip)
+    # the 5 mrad nudge does not count: reach, then the final pose
+    assert len(keyframes) == 2
+
+
+def test_edge_cases_and_bad_input():
+    assert discover_keyframes(np.zeros((1, 3)), np.zeros((1, 3)), np.ones((1, 2))).size == 0
+    still = discover_keyframes(np.zeros((30, 3)), np.zeros((30, 3)), np.ones((30, 2)))
+    assert still.tolist() == [29]
+    with pytest.raises(ValueError, match="share a non-empty time axis"):
+        discover_keyframes(np.zeros((5, 3)), np.zeros((4, 3)), np.ones((5, 2)))
+
+
+@pytest.mark.parametrize("task", ["lift_ball", "aloha_handover_item_easy"])
+def test_expert_keyframes_are_recovered(task):
+    """Every keyframe the expert commanded is found again, within a few frames."""
+    env = BimanualEnv(task, record=True)
+    expert = make_expert(env)
+    for seed in range(3):
+        trajectory = rollout(env, expert, seed).trajectory
+        commanded = trajectory["keyframe_ends"]
+        found = discover_keyframes(
+            trajectory["joint_vel"], trajectory["joint_pos"], trajectory["gripper_command"]
+        )
+        nearest = np.abs(found[None, :] - commanded[:, None]).min(axis=1)
+        assert np.all(nearest <= 10), (seed, commanded, found)
+        assert len(found) <= len(commanded) + 1, (seed, commanded, found)
+        assert found[-1] == len(trajectory["time"]) - 1

@@ -1,0 +1,83 @@
+"""Keyframe windows: the sampler's rows and padding, the transform's sample, the buffer."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from synthetic_data import ATTRIBUTES, synthetic_episode
+
+from kstar_rl.data import KeyframeWindow, KeyframeWindowSampler, ZarrStorage, keyframe_replay_buffer
+
+
+@pytest.fixture
+def storage(store_path):
+    rng = np.random.default_rng(0)
+    writer = ZarrStorage(store_path, mode="a", attributes=ATTRIBUTES)
+    writer.append_episode(synthetic_episode(rng, 20), keyframes=[5, 12, 19])
+    writer.append_episode(synthetic_episode(rng, 10), keyframes=[9])
+    return ZarrStorage(store_path, cache=True)
+
+
+def test_window_rows_and_padding(storage):
+    rows, history_pad, action_pad = KeyframeWindowSampler(history=2, chunk=2).windows(storage)
+    # episode 0: keyframe sequence [0, 5, 12, 19] -> 3 anchors; episode 1: [20, 29] -> 1
+    expected = [
+        [0, 0, 0, 5, 12],
+        [0, 0, 5, 12, 19],
+        [0, 5, 12, 19, 19],
+        [20, 20, 20, 29, 29],
+    ]
+    assert rows.tolist() == expected
+    assert history_pad.tolist() == [
+        [True, True, False],
+        [True, False, False],
+        [False, False, False],
+        [True, True, False],
+    ]
+    assert action_pad.tolist() == [[False, False], [False, False], [False, True], [False, True]]
+    rows0, history0, _ = KeyframeWindowSampler(history=0, chunk=1).windows(storage)
+    assert rows0.tolist() == [[0, 5], [5, 12], [12, 19], [20, 29]]
+    assert history0.shape == (4, 1) and not history0.any()
+
+
+def test_transform_builds_actions_and_joint_targets(storage):
+    rows, _, _ = KeyframeWindowSampler(2, 2).windows(storage)
+    frames = storage.get(rows)
+    sample = KeyframeWindow(2, 2, observation_keys=("joint_pos", "gripper"))(frames)
+    assert sample.batch_size == torch.Size([4])
+    assert sample["observation", "joint_pos"].shape == (4, 3, 4)
+    assert sample["observation", "rgb", "front"].shape == (4, 3, 8, 8, 3)
+    action = sample["action"]
+    assert action.shape == (4, 2, 16)
+    target = frames[1, 3]  # anchor 1's first target is frame 12
+    np.testing.assert_array_equal(action[1, 0, :7].numpy(), target["tcp_pose"][0].numpy())
+    np.testing.assert_array_equal(action[1, 0, 7].numpy(), target["gripper_command"][0].numpy())
+    np.testing.assert_array_equal(action[1, 0, 8:15].numpy(), target["tcp_pose"][1].numpy())
+    np.testing.assert_array_equal(
+        sample["target_joint_pos"][1, 0].numpy(), target["joint_pos"].numpy()
+    )
+    with pytest.raises(ValueError, match=r"needs frames of shape \[B, 5\]"):
+        KeyframeWindow(2, 2)(frames[:, :4])
+    with pytest.raises(KeyError, match="object_state"):
+        KeyframeWindow(2, 2)(frames)  # the synthetic frames have no object_state
+
+
+def test_replay_buffer_samples(storage):
+    rb = keyframe_replay_buffer(
+        storage, batch_size=32, history=1, chunk=2, observation_keys=("tcp_pose", "gripper")
+    )
+    torch.manual_seed(0)
+    batch = rb.sample()
+    assert batch.batch_size == torch.Size([32])
+    assert batch["observation", "tcp_pose"].shape == (32, 2, 2, 7)
+    assert batch["history_is_pad"].shape == (32, 2) and batch["action_is_pad"].shape == (32, 2)
+    # masks agree with the rows that were read: a padded target repeats the previous one
+    index = batch["index"]
+    repeated = index[:, 3] == index[:, 2]
+    assert torch.equal(batch["action_is_pad"][:, 1], repeated)
+    torch.manual_seed(0)
+    again = rb.sample()
+    assert torch.equal(again["index"], index)  # seeded sampling is reproducible
+    with pytest.raises(RuntimeError, match="doesn't allow writing"):
+        rb.extend(storage.get(slice(0, 5)))

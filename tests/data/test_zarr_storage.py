@@ -1,0 +1,307 @@
+"""ZarrStorage: round trips, the TorchRL storage contract, atomic commits and clear errors."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+import zarr
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from synthetic_data import ATTRIBUTES, evenly_spaced_keyframes, synthetic_episode
+from torchrl.data import ReplayBuffer, SliceSampler, TensorDictReplayBuffer
+
+from kstar_rl.data import EpisodeWriter, StoreError, ZarrStorage, as_batch, layout
+
+DTYPES = [np.float32, np.float64, np.int64, np.int32, np.uint8, np.bool_]
+
+
+def _write(path, episodes, cache=False):
+    storage = ZarrStorage(path, mode="a", attributes=ATTRIBUTES, cache=cache)
+    for k, frames in enumerate(episodes):
+        length = len(frames["time"])
+        storage.append_episode(frames, keyframes=evenly_spaced_keyframes(length, 3), seed=k)
+    return storage
+
+
+def _flat(frames, prefix=""):
+    out = {}
+    for key, value in frames.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}/"))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+@st.composite
+def episodes_strategy(draw):
+    n_keys = draw(st.integers(1, 4))
+    specs = []
+    for k in range(n_keys):
+        dtype = draw(st.sampled_from(DTYPES))
+        shape = tuple(draw(st.lists(st.integers(1, 3), max_size=3)))
+        nested = draw(st.booleans())
+        specs.append((f"g{k}/k{k}" if nested else f"k{k}", dtype, shape))
+    lengths = draw(st.lists(st.integers(1, 40), min_size=1, max_size=4))
+    seed = draw(st.integers(0, 2**16))
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for length in lengths:
+        frames = {"time": np.arange(length, dtype=np.float64)}
+        for name, dtype, shape in specs:
+            if dtype == np.bool_:
+                value = rng.random((length, *shape)) > 0.5
+            elif np.issubdtype(dtype, np.integer):
+                info = np.iinfo(dtype)
+                value = rng.integers(max(info.min, -1000), min(info.max, 1000), (length, *shape))
+            else:
+                value = rng.normal(size=(length, *shape)) * 100
+            frames[name] = value.astype(dtype)
+        episodes.append(frames)
+    return episodes
+
+
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(episodes=episodes_strategy(), cache=st.booleans())
+def test_round_trip_every_key_and_dtype(tmp_path_factory, episodes, cache):
+    path = str(tmp_path_factory.mktemp("rt") / "s.zarr")
+    _write(path, episodes)
+    storage = ZarrStorage(path, cache=cache)
+    expected = {k: np.concatenate([e[k] for e in episodes]) for k in episodes[0]}
+    assert len(storage) == len(expected["time"])
+    assert storage.n_episodes == len(episodes)
+    everything = storage.get(slice(None))
+    rows = np.random.default_rng(0).integers(0, len(storage), 17)
+    some = storage.get(torch.as_tensor(rows))
+    for path_key, value in expected.items():
+        key = layout.path_to_key(path_key)
+        got = everything.get(key).numpy()
+        assert got.dtype == value.dtype, path_key
+        np.testing.assert_array_equal(got, value, err_msg=path_key)
+        np.testing.assert_array_equal(some.get(key).numpy(), value[rows], err_msg=path_key)
+
+
+def test_index_kinds(store_path):
+    rng = np.random.default_rng(1)
+    episodes = [synthetic_episode(rng, 30), synthetic_episode(rng, 20)]
+    storage = _write(store_path, episodes)
+    joints = np.concatenate([e["joint_pos"] for e in episodes])
+    assert storage.get(3).batch_size == torch.Size([])
+    np.testing.assert_array_equal(storage.get(-1)["joint_pos"].numpy(), joints[-1])
+    np.testing.assert_array_equal(storage.get([4, 1, 4])["joint_pos"].numpy(), joints[[4, 1, 4]])
+    grid = storage.get(torch.tensor([[0, 49], [10, 10]]))
+    assert grid.batch_size == torch.Size([2, 2])
+    np.testing.assert_array_equal(
+        grid["rgb", "front"][0, 1].numpy(), episodes[1]["rgb"]["front"][-1]
+    )
+    with pytest.raises(IndexError, match="row 50 is out of range"):
+        storage.get(50)
+
+
+def test_metadata_attributes_and_statistics(store_path):
+    rng = np.random.default_rng(2)
+    episodes = [synthetic_episode(rng, 25) for _ in range(3)]
+    storage = _write(store_path, episodes)
+    np.testing.assert_array_equal(storage.episode_ends, [25, 50, 75])
+    np.testing.assert_array_equal(storage.episode_seeds, [0, 1, 2])
+    np.testing.assert_array_equal(storage.keyframes(1), evenly_spaced_keyframes(25, 3) + 25)
+    mask = storage.episode_end_mask()
+    assert mask.sum() == 3 and mask[24] and mask[74]
+    stats = storage.statistics()
+    joints = np.concatenate([e["joint_pos"] for e in episodes]).astype(np.float64)
+    np.testing.assert_allclose(stats["joint_pos"]["min"], joints.min(0), rtol=1e-6)
+    np.testing.assert_allclose(stats["joint_pos"]["std"], joints.std(0), rtol=1e-5)
+    assert "rgb/front" not in stats and "joint_vel_sign" not in stats
+    reopened = ZarrStorage(store_path)
+    assert reopened.attributes["robot"] == "panda"
+    assert reopened.attributes["format_version"] == layout.FORMAT_VERSION
+    assert reopened._info["statistics"]["frames"] == 75  # stored, not recomputed
+    # arrays: images one frame per chunk, low-dim keys in time blocks, Blosc zstd
+    root = zarr.open_group(store_path, mode="r")
+    assert root["data/rgb/front"].chunks[0] == 1
+    assert root["data/joint_pos"].chunks[0] > 1000
+    assert root["data/joint_pos"].compressors[0].cname.value == "zstd"
+
+
+def test_replay_buffer_with_slice_sampler_reads_only_what_it_samples(store_path):
+    rng = np.random.default_rng(3)
+    _write(store_path, [synthetic_episode(rng, length) for length in (40, 25, 60)])
+    storage = ZarrStorage(store_path)  # lazy
+    read_sizes = []
+    original_get = storage.get
+
+    def counting_get(index):
+        index = index[0] if isinstance(index, tuple) else index
+        read_sizes.append(torch.as_tensor(index).numel())
+        return original_get(index)
+
+    storage.get = counting_get
+    sampler = SliceSampler(
+        slice_len=10,
+        ends=storage.episode_end_mask(),
+        cache_values=True,
+        truncated_key=None,
+        init_key=None,
+    )
+    rb = ReplayBuffer(storage=storage, sampler=sampler, batch_size=30, collate_fn=as_batch)
+    batch = rb.sample()
+    assert batch.shape == torch.Size([30])
+    time = batch["time"].reshape(3, 10)
+    np.testing.assert_allclose(torch.diff(time, dim=1).numpy(), 0.02, rtol=1e-6)  # one episode each
+    assert read_sizes == [30]  # one read of the sampled rows, never the whole store
+
+
+def test_replay_buffer_extend_appends_episodes(store_path):
+    storage = ZarrStorage(store_path, mode="a", attributes=ATTRIBUTES)
+    rb = TensorDictReplayBuffer(storage=storage, writer=EpisodeWriter(), collate_fn=as_batch)
+    rng = np.random.default_rng(4)
+    from kstar_rl.data.zarr_storage import _to_tensordict
+
+    for length in (12, 9):
+        frames = synthetic_episode(rng, length)
+        td = _to_tensordict(_flat(frames), (length,))
+        index = rb.extend(td)
+        assert index[-1] == len(storage) - 1
+    assert storage.n_episodes == 2 and len(rb) == 21
+    # a reopened store's buffer appends at the end, it does not overwrite row 0
+    again = ZarrStorage(store_path, mode="a")
+    rb2 = TensorDictReplayBuffer(storage=again, writer=EpisodeWriter(), collate_fn=as_batch)
+    rb2.extend(_to_tensordict(_flat(synthetic_episode(rng, 5)), (5,)))
+    assert again.n_episodes == 3 and len(again) == 26
+
+
+def test_in_place_overwrite_of_rows(store_path):
+    rng = np.random.default_rng(5)
+    storage = _write(store_path, [synthetic_episode(rng, 10)], cache=True)
+    row = storage.get(slice(2, 4)).clone()
+    row["joint_pos"] += 1.0
+    storage.set(slice(2, 4), row)
+    for reader in (storage, ZarrStorage(store_path)):
+        np.testing.assert_allclose(
+            reader.get(slice(2, 4))["joint_pos"].numpy(), row["joint_pos"].numpy()
+        )
+    with pytest.raises(StoreError, match="contiguously"):
+        storage.set([20, 21], row)
+
+
+def test_uncommitted_rows_are_ignored_and_dropped(store_path):
+    rng = np.random.default_rng(6)
+    episodes = [synthetic_episode(rng, 15), synthetic_episode(rng, 15)]
+    _write(store_path, episodes)
+    # simulate a crash mid-episode: data rows written, episode_ends not
+    root = zarr.open_group(store_path, mode="a")
+    for path in ("joint_pos", "time", "rgb/front"):
+        array = root[f"data/{path}"]
+        array.append(np.zeros((7, *array.shape[1:]), dtype=array.dtype))
+    root["meta/episode_ends"].resize((3,))  # resized but never written: fill value -1
+    reader = ZarrStorage(store_path)
+    assert reader.n_episodes == 2 and len(reader) == 30
+    writer = ZarrStorage(store_path, mode="a")
+    writer.append_episode(synthetic_episode(rng, 4), keyframes=[3], seed=9)
+    reopened = ZarrStorage(store_path, cache=True)
+    assert reopened.n_episodes == 3 and len(reopened) == 34
+    assert zarr.open_group(store_path)["data/joint_pos"].shape[0] == 34
+    np.testing.assert_array_equal(
+        reopened.get(slice(0, 15))["joint_pos"].numpy(), episodes[0]["joint_pos"]
+    )
+
+
+def test_clear_errors(store_path, tmp_path):
+    rng = np.random.default_rng(7)
+    with pytest.raises(StoreError, match="no demonstration store at"):
+        ZarrStorage(str(tmp_path / "missing.zarr"))
+    with pytest.raises(StoreError, match=r"needs the attributes \['control_rate'\]"):
+        ZarrStorage(store_path, mode="a", attributes={"robot": "panda", "task": "x"})
+    storage = _write(store_path, [synthetic_episode(rng, 10)])
+    bad = synthetic_episode(rng, 10)
+    bad["joint_pos"][4, 1] = np.nan
+    with pytest.raises(StoreError, match="'joint_pos' is not finite \\(first at frame 4\\)"):
+        storage.append_episode(bad, keyframes=[9])
+    partial = synthetic_episode(rng, 10)
+    del partial["gripper"]
+    with pytest.raises(StoreError, match=r"missing \['gripper'\]"):
+        storage.append_episode(partial, keyframes=[9])
+    wrong = synthetic_episode(rng, 10, n_joints=5)
+    with pytest.raises(
+        StoreError, match="'joint_pos' is float32\\[5\\], the store holds float32\\[4\\]"
+    ):
+        storage.append_episode(wrong, keyframes=[9])
+    with pytest.raises(StoreError, match="keyframes must increase"):
+        storage.append_episode(synthetic_episode(rng, 10), keyframes=[5, 3])
+    with pytest.raises(StoreError, match="read-only"):
+        ZarrStorage(store_path).append_episode(synthetic_episode(rng, 10))
+    assert ZarrStorage(store_path).n_episodes == 1  # nothing of the rejected episodes landed
+
+    root = zarr.open_group(store_path, mode="a")
+    info = dict(root.attrs[layout.ATTRIBUTES_KEY])
+    root.attrs[layout.ATTRIBUTES_KEY] = {**info, "format_version": 99}
+    with pytest.raises(StoreError, match="format version 99"):
+        ZarrStorage(store_path)
+    root.attrs[layout.ATTRIBUTES_KEY] = info
+    del root["data/gripper"]
+    with pytest.raises(
+        StoreError, match="key 'gripper' is registered but 'data/gripper' is missing"
+    ):
+        ZarrStorage(store_path)
+    del root["data/joint_pos"]
+    root.create_array("data/joint_pos", shape=(5, 4), dtype="float32")
+    info["keys"].pop("gripper")
+    root.attrs[layout.ATTRIBUTES_KEY] = info
+    with pytest.raises(
+        StoreError, match="'data/joint_pos' has 5 rows but 'meta/episode_ends' ends at 10"
+    ):
+        ZarrStorage(store_path)
+
+
+def test_reads_a_diffusion_policy_zarr2_store(tmp_path):
+    """The field's format: zarr v2, data/<key>, meta/episode_ends, no attributes."""
+    import numcodecs
+
+    path = str(tmp_path / "pusht_like.zarr")
+    root = zarr.open_group(path, mode="w", zarr_format=2)
+    rng = np.random.default_rng(8)
+    action = rng.normal(size=(30, 2)).astype(np.float32)
+    image = rng.integers(0, 255, (30, 16, 16, 3), dtype=np.uint8)
+    data = root.require_group("data")
+    data.create_array(
+        "action",
+        shape=action.shape,
+        dtype="float32",
+        chunks=(10, 2),
+        compressors=numcodecs.Blosc("zstd"),
+    )[:] = action
+    data.create_array("img", shape=image.shape, dtype="uint8", chunks=(1, 16, 16, 3))[:] = image
+    root.require_group("meta").create_array("episode_ends", data=np.array([12, 30]), chunks=(2,))
+    storage = ZarrStorage(path)
+    assert storage.foreign and storage.n_episodes == 2 and len(storage) == 30
+    np.testing.assert_array_equal(storage.get(slice(None))["action"].numpy(), action)
+    np.testing.assert_array_equal(storage.get([29])["img"].numpy(), image[[29]])
+    assert set(storage.statistics()) == {"action"}
+    with pytest.raises(StoreError, match="foreign"):
+        ZarrStorage(path, mode="a")
+    with pytest.raises(StoreError, match="stores no keyframes"):
+        storage.keyframes()
+
+
+def test_fsspec_url_state_dict_and_pickle(store_path):
+    rng = np.random.default_rng(9)
+    url = "memory://kstar-test/demos.zarr"
+    storage = ZarrStorage(url, mode="w", attributes=ATTRIBUTES)
+    storage.append_episode(synthetic_episode(rng, 8), keyframes=[7])
+    assert ZarrStorage(url).n_episodes == 1
+    local = _write(store_path, [synthetic_episode(rng, 8)])
+    state = local.state_dict()
+    assert state == {"store": store_path, "episodes": 1, "frames": 8}
+    ZarrStorage(store_path).load_state_dict(state)
+    with pytest.raises(StoreError, match="saw 2 episodes"):
+        ZarrStorage(store_path).load_state_dict({**state, "episodes": 2})
+    clone = pickle.loads(pickle.dumps(ZarrStorage(store_path, cache=True)))
+    assert clone.mode == "r" and len(clone) == 8
+    np.testing.assert_array_equal(
+        clone.get(3)["joint_pos"].numpy(), local.get(3)["joint_pos"].numpy()
+    )
