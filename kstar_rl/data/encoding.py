@@ -1,9 +1,11 @@
 """Chunking and compression of the store's arrays, chosen by measurement (docs/data.md).
 
-Images (uint8, three or more dimensions per frame) are chunked one frame per chunk, so that a
-random frame is one small read; everything else is chunked along time in blocks of
-``LOW_DIM_CHUNK_BYTES`` so that a whole low-dimensional key is a few reads. All arrays use Blosc
-with zstd; byte shuffle for numbers, bit shuffle for images.
+Images (uint8, two or more dimensions per frame) are chunked one frame per chunk, so that a
+random frame is one small read (8-frame chunks are 2.9x smaller but 40% slower to read at
+random); everything else is chunked along time in blocks of about ``LOW_DIM_CHUNK_BYTES``
+(4096-row chunks read 64 random rows cold in 1.9 ms, 256-row ones in 11 ms, 16384-row ones in
+3.4 ms, at the same size). All arrays use Blosc zstd level 3 (15% smaller than lz4 at the same
+read speed); byte shuffle for numbers, none for images (bit shuffle makes renders 37% larger).
 """
 
 from __future__ import annotations
@@ -11,8 +13,8 @@ from __future__ import annotations
 import numpy as np
 from zarr.codecs import BloscCodec
 
-LOW_DIM_CHUNK_BYTES = 1 << 20  # 1 MiB of rows per chunk (bench/zarr_layout.py)
-MAX_LOW_DIM_CHUNK_ROWS = 1 << 16
+LOW_DIM_CHUNK_BYTES = 256 << 10  # bench/zarr_layout.py
+MAX_LOW_DIM_CHUNK_ROWS = 1 << 14
 COMPRESSION_LEVEL = 3
 
 
@@ -30,7 +32,7 @@ def chunk_rows(dtype: np.dtype, frame_shape: tuple[int, ...]) -> int:
 
 
 def compressor(dtype: np.dtype, frame_shape: tuple[int, ...]) -> BloscCodec:
-    shuffle = "bitshuffle" if is_image(dtype, frame_shape) else "shuffle"
+    shuffle = "noshuffle" if is_image(dtype, frame_shape) else "shuffle"
     return BloscCodec(
         cname="zstd",
         clevel=COMPRESSION_LEVEL,

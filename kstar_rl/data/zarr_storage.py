@@ -411,14 +411,28 @@ class ZarrStorage(Storage):
         return self._length
 
     def get(self, index) -> TensorDict:
+        if self._cached is not None and _is_integer_tensor(index):
+            # the sampler's hot path: index the in-memory TensorDict directly
+            n = len(self)
+            if index.numel() and (int(index.min()) < -n or int(index.max()) >= n):
+                raise IndexError(f"rows {index.min()}..{index.max()} out of range for {n} frames")
+            return self._gather(index.reshape(-1) % max(n, 1), index.shape)
         rows, shape = self._rows(index)
         if self._cached is not None:
-            return self._cached[torch.as_tensor(rows).reshape(shape)]
+            return self._gather(torch.as_tensor(rows), shape)
         unique, inverse = np.unique(rows, return_inverse=True)
         values = {}
         for path, array in self._arrays.items():
-            values[path] = self._reader.read(path, array, unique)[inverse]
+            values[path] = np.take(self._reader.read(path, array, unique), inverse, axis=0)
         return _to_tensordict(values, (len(rows),)).reshape(shape)
+
+    def _gather(self, rows: torch.Tensor, shape: tuple[int, ...]) -> TensorDict:
+        """Rows of the in-memory copy; ``index_select`` is ~30x faster than fancy indexing
+        for image rows on CPU (bench/data.py)."""
+        return self._cached.apply(
+            lambda t: t.index_select(0, rows).reshape((*shape, *t.shape[1:])),
+            batch_size=torch.Size(shape),
+        )
 
     def set(self, cursor, data, *, set_cursor: bool = True):
         """Overwrite committed rows in place, or append ``data`` as one episode at the end."""
@@ -524,6 +538,12 @@ class ZarrStorage(Storage):
             f"{type(self).__name__}({self.store_path!r}, mode={self.mode!r}, episodes="
             f"{self.n_episodes}, frames={len(self)}, cache={self.cache})"
         )
+
+
+def _is_integer_tensor(index) -> bool:
+    return isinstance(index, torch.Tensor) and not index.is_floating_point() and (
+        index.dtype != torch.bool
+    )
 
 
 def _committed_prefix(ends: np.ndarray) -> int:
