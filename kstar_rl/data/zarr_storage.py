@@ -84,6 +84,7 @@ class ZarrStorage(Storage):
         self.cache = bool(cache)
         self.max_cache_bytes = int(max_cache_bytes)
         self.storage_options = dict(storage_options or {})
+        self._given_rule = keyframe_rule
         self.keyframe_rule = keyframe_rule or KeyframeRule()
         self._open(attributes)
 
@@ -127,6 +128,11 @@ class ZarrStorage(Storage):
         self._check_registered_keys()
         self._load_meta()
         self._reader = ChunkedReader(self.max_cache_bytes)
+        stored_rule = {k: v for k, v in info.get("keyframe_rule", {}).items() if k != "rewriting"}
+        if self._given_rule is None and stored_rule:
+            self.keyframe_rule = KeyframeRule(**stored_rule)
+        if getattr(self, "_rewrite_pending", False):
+            self.rewrite_keyframes(self.keyframe_rule)
         self._cached: TensorDict | None = self._read_all() if self.cache else None
 
     def _create(self, attributes: Mapping[str, Any] | None) -> dict:
@@ -189,6 +195,16 @@ class ZarrStorage(Storage):
         if self.foreign:
             return
         arrays = {name: meta[name] for name in layout.META_ARRAYS}
+        self._meta = arrays
+        self._rewrite_pending = bool(self._info.get("keyframe_rule", {}).get("rewriting"))
+        if self._rewrite_pending:
+            if self.mode == "r":
+                raise StoreError(
+                    f"{self.store_path!r}: a keyframe rewrite was interrupted; opening it with "
+                    "mode='a' redoes it"
+                )
+            self._seeds = np.asarray(arrays[layout.EPISODE_SEED][:committed], dtype=np.int64)
+            return  # _open redoes the rewrite
         for name in (layout.EPISODE_SEED, layout.KEYFRAME_ENDS):
             if arrays[name].shape[0] < committed:
                 raise StoreError(
@@ -204,7 +220,6 @@ class ZarrStorage(Storage):
                 f"{self.store_path!r}: '{layout.META_GROUP}/{layout.KEYFRAME_INDEX}' has "
                 f"{len(self._keyframes)} entries but keyframe_ends needs {n_keyframes}"
             )
-        self._meta = arrays
 
     # -- dataset-level information ---------------------------------------------------------
     @property
@@ -257,6 +272,40 @@ class ZarrStorage(Storage):
         self.episode_bounds(episode)
         start = int(self._keyframe_ends[episode - 1]) if episode else 0
         return self._keyframes[start : int(self._keyframe_ends[episode])].copy()
+
+    def discover_keyframes(self, rule: KeyframeRule | None = None) -> list[np.ndarray]:
+        """Keyframes of every episode recomputed from the dense data (episode-local indices)."""
+        missing = [k for k in KEYFRAME_KEYS if k not in self._arrays]
+        if missing:
+            raise StoreError(f"{self.store_path!r} lacks {missing} to discover keyframes")
+        rule = rule or self.keyframe_rule
+        out = []
+        for episode in range(self.n_episodes):
+            start, stop = self.episode_bounds(episode)
+            dense = [self._arrays[k][start:stop] for k in KEYFRAME_KEYS]
+            out.append(discover_keyframes(*dense, rule))
+        return out
+
+    def rewrite_keyframes(self, rule: KeyframeRule | None = None) -> None:
+        """Replace the stored keyframes with those of ``rule`` (default: the store's rule).
+
+        Marked in the attributes while in progress: a store interrupted here refuses to open
+        until this is run again.
+        """
+        self._require_writable()
+        rule = rule or self.keyframe_rule
+        episodes = self.discover_keyframes(rule)
+        starts = np.concatenate([[0], self._ends[:-1]]).astype(np.int64)
+        index = np.concatenate([k + s for k, s in zip(episodes, starts, strict=True)] or [[]])
+        ends = np.cumsum([len(k) for k in episodes]).astype(np.int64)
+        self._set_info(keyframe_rule={**vars(rule), "rewriting": True})
+        self._meta[layout.KEYFRAME_INDEX].resize((len(index),))
+        self._meta[layout.KEYFRAME_INDEX][:] = index.astype(np.int64)
+        self._meta[layout.KEYFRAME_ENDS][:] = ends
+        self._set_info(keyframe_rule=vars(rule))
+        self.keyframe_rule = rule
+        self._keyframes, self._keyframe_ends = index.astype(np.int64), ends
+        self._bump_mutation_revision()
 
     def statistics(self, write: bool = True) -> dict[str, dict[str, torch.Tensor]]:
         """min / max / mean / std per numeric key (paths like ``"tcp_pose"``).

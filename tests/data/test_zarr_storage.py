@@ -305,3 +305,33 @@ def test_fsspec_url_state_dict_and_pickle(store_path):
     np.testing.assert_array_equal(
         clone.get(3)["joint_pos"].numpy(), local.get(3)["joint_pos"].numpy()
     )
+
+
+def test_keyframes_are_recomputable_and_rewrites_survive_interruption(store_path):
+    from kstar_rl.data import KeyframeRule, discover_keyframes
+
+    rng = np.random.default_rng(10)
+    episodes = [synthetic_episode(rng, 40) for _ in range(2)]
+    for frames in episodes:  # slow joints so that the rule finds stops
+        frames["joint_vel"] *= 0.05
+    storage = _write(store_path, episodes)
+    rule = KeyframeRule(velocity_threshold=0.08, rest_threshold=0.02, min_motion=0.5)
+    expected = [
+        discover_keyframes(e["joint_vel"], e["joint_pos"], e["gripper_command"], rule)
+        for e in episodes
+    ]
+    storage.rewrite_keyframes(rule)
+    reopened = ZarrStorage(store_path)
+    assert reopened.keyframe_rule == rule
+    for k in range(2):
+        np.testing.assert_array_equal(reopened.keyframes(k), expected[k] + 40 * k)
+    # an interrupted rewrite: the marker is left in the attributes
+    root = zarr.open_group(store_path, mode="a")
+    info = dict(root.attrs[layout.ATTRIBUTES_KEY])
+    root.attrs[layout.ATTRIBUTES_KEY] = {**info, "keyframe_rule": {**vars(rule), "rewriting": True}}
+    root["meta/keyframe_index"].resize((3,))
+    with pytest.raises(StoreError, match="keyframe rewrite was interrupted"):
+        ZarrStorage(store_path)
+    ZarrStorage(store_path, mode="a")  # redoes it
+    repaired = ZarrStorage(store_path)
+    np.testing.assert_array_equal(repaired.keyframes(1), expected[1] + 40)
