@@ -41,6 +41,8 @@ bench: $(STAMP)
 	$(PY) bench/kinematics.py
 	$(PY) bench/env_speed.py
 	$(PY) bench/experts.py
+	$(PY) bench/keyframes.py
+	$(PY) bench/data.py
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache .ruff_cache

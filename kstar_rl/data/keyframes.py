@@ -4,7 +4,7 @@ PerAct2 marks frame i a keyframe when either gripper's open/close state changes,
 frame, or when both arms are stopped: every arm joint velocity within ``velocity_threshold``
 and the gripper state unchanged over frames i-2..i+1, with a debounce; an adjacent
 second-to-last keyframe is dropped. On this project's smooth (minimum-jerk) 50 Hz trajectories
-the literal rule fires every debounce period of each slow phase (29 keyframes for a 4-keyframe
+the literal rule fires every debounce period of each slow phase (30 keyframes for a 4-keyframe
 lift_ball demo), so stops are taken per maximal run of stopped frames instead:
 
 - a run's keyframe is its last frame at rest (speed <= ``rest_threshold``), or its slowest
