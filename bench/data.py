@@ -13,8 +13,8 @@
 from __future__ import annotations
 
 import argparse
-import os
 import logging
+import os
 import resource
 import subprocess
 import sys
@@ -79,16 +79,21 @@ def size_table(store: str) -> list[str]:
         disk = root[f"data/{path}"].nbytes_stored()
         total_raw += raw
         total_disk += disk
-        lines.append(f"| {path} | {array.chunks[0]} | {raw / 2**20:.2f} | {disk / 2**20:.2f} | "
-                     f"{raw / max(disk, 1):.1f}x |")
-    lines.append(f"| **all data** | | {total_raw / 2**20:.2f} | {total_disk / 2**20:.2f} | "
-                 f"{total_raw / max(total_disk, 1):.1f}x |")
+        lines.append(
+            f"| {path} | {array.chunks[0]} | {raw / 2**20:.2f} | {disk / 2**20:.2f} | "
+            f"{raw / max(disk, 1):.1f}x |"
+        )
+    lines.append(
+        f"| **all data** | | {total_raw / 2**20:.2f} | {total_disk / 2**20:.2f} | "
+        f"{total_raw / max(total_disk, 1):.1f}x |"
+    )
     return lines
 
 
 def write_big_store(path: str, frames: int, size: int) -> None:
-    storage = ZarrStorage(path, mode="w", attributes={"robot": "panda", "task": "synthetic",
-                                                      "control_rate": 50})
+    storage = ZarrStorage(
+        path, mode="w", attributes={"robot": "panda", "task": "synthetic", "control_rate": 50}
+    )
     rng = np.random.default_rng(0)
     per_episode = 500
     for start in range(0, frames, per_episode):
@@ -141,12 +146,18 @@ def main() -> None:
         collect(low_dim, CollectionConfig("lift_ball", args.episodes, workers=2))
         low_dim_s = time.perf_counter() - start
         start = time.perf_counter()
-        collect(images, CollectionConfig("lift_ball", args.episodes, workers=2,
-                                         cameras=("front", "overhead"), image_size=64))
+        collect(
+            images,
+            CollectionConfig(
+                "lift_ball", args.episodes, workers=2, cameras=("front", "overhead"), image_size=64
+            ),
+        )
         images_s = time.perf_counter() - start
         frames = len(ZarrStorage(low_dim))
-        print(f"collected {args.episodes} lift_ball demos ({frames} frames): low-dim "
-              f"{low_dim_s:.1f} s, with 2 x 64 px cameras {images_s:.1f} s (2 workers)\n")
+        print(
+            f"collected {args.episodes} lift_ball demos ({frames} frames): low-dim "
+            f"{low_dim_s:.1f} s, with 2 x 64 px cameras {images_s:.1f} s (2 workers)\n"
+        )
 
         print(f"## Keyframe windows (history 2, chunk 2, batch {BATCH}), mean of {args.batches}")
         print("| data | storage | ms / batch | samples / s |\n|---|---|---|---|")
@@ -165,8 +176,10 @@ def main() -> None:
         write_big_store(big, args.big_frames, args.big_size)
         write_s = time.perf_counter() - start
         raw = args.big_frames * args.big_size**2 * 3 / 2**20
-        print(f"\n## Memory: random {args.big_size} px images, {args.big_frames} frames "
-              f"({raw:.0f} MiB raw, written in {write_s:.1f} s), {args.batches} batches of 64")
+        print(
+            f"\n## Memory: random {args.big_size} px images, {args.big_frames} frames "
+            f"({raw:.0f} MiB raw, written in {write_s:.1f} s), {args.batches} batches of 64"
+        )
         print("| mode | RSS after imports MiB | after open | peak while sampling |")
         print("|---|---|---|---|")
         for cache in (False, True):
@@ -177,7 +190,8 @@ def main() -> None:
         rows = torch.arange(len(lazy))
         ms = sample_time(lazy.get, rows.unsqueeze(1), lambda td: td, args.batches)
         print(f"\nlazy random reads of 64 frames from it: {ms:.1f} ms / batch")
-    print(f"\nthis process's peak RSS: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MiB")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"\nthis process's peak RSS: {peak:.0f} MiB")
 
 
 if __name__ == "__main__":

@@ -27,8 +27,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=20)
     args = parser.parse_args()
-    print("| task | commanded / episode | discovered / episode | commanded found within "
-          f"{MATCH_FRAMES} frames | offset median (max) | extra / episode |")
+    print(
+        "| task | commanded / episode | discovered / episode | commanded found within "
+        f"{MATCH_FRAMES} frames | offset median (max) | extra / episode |"
+    )
     print("|---|---|---|---|---|---|")
     for task in sorted(EXPERTS):
         env = BimanualEnv(task, record=True)
@@ -48,9 +50,11 @@ def main() -> None:
             commanded_n.append(len(commanded))
             found_n.append(len(found))
         offsets = np.abs(offsets)
-        print(f"| {task} | {np.mean(commanded_n):.1f} | {np.mean(found_n):.1f} | "
-              f"{matched / sum(commanded_n):.0%} | {np.median(offsets):.0f} ({offsets.max()}) | "
-              f"{np.mean(extra):.2f} |")
+        print(
+            f"| {task} | {np.mean(commanded_n):.1f} | {np.mean(found_n):.1f} | "
+            f"{matched / sum(commanded_n):.0%} | {np.median(offsets):.0f} ({offsets.max()}) | "
+            f"{np.mean(extra):.2f} |"
+        )
 
 
 if __name__ == "__main__":

@@ -35,8 +35,13 @@ COMPRESSORS = {
 def measure(root: zarr.Group, name: str, value: np.ndarray, chunk: int, codec, shuffle: str):
     compressors = None if codec is None else codec(shuffle)
     start = time.perf_counter()
-    array = root.create_array(name, shape=value.shape, dtype=value.dtype,
-                              chunks=(chunk, *value.shape[1:]), compressors=compressors)
+    array = root.create_array(
+        name,
+        shape=value.shape,
+        dtype=value.dtype,
+        chunks=(chunk, *value.shape[1:]),
+        compressors=compressors,
+    )
     array[:] = value
     write = time.perf_counter() - start
     rng = np.random.default_rng(0)
@@ -55,18 +60,30 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         store = os.path.join(tmp, "demos.zarr")
-        collect(store, CollectionConfig("lift_ball", args.episodes, workers=2,
-                                        cameras=("front",), image_size=64))
+        collect(
+            store,
+            CollectionConfig(
+                "lift_ball", args.episodes, workers=2, cameras=("front",), image_size=64
+            ),
+        )
         frames = ZarrStorage(store, cache=True).get(slice(None))
         low_dim = np.concatenate(
-            [frames[k].reshape(len(frames), -1).numpy()
-             for k in ("joint_pos", "joint_vel", "tcp_pose", "gripper", "object_state")], axis=1)
+            [
+                frames[k].reshape(len(frames), -1).numpy()
+                for k in ("joint_pos", "joint_vel", "tcp_pose", "gripper", "object_state")
+            ],
+            axis=1,
+        )
         image = frames["rgb", "front"].numpy()
-        print(f"{len(frames)} frames; low-dim block {low_dim.shape} float32 "
-              f"({low_dim.nbytes / 2**20:.2f} MiB), images {image.shape} uint8 "
-              f"({image.nbytes / 2**20:.1f} MiB)\n")
+        print(
+            f"{len(frames)} frames; low-dim block {low_dim.shape} float32 "
+            f"({low_dim.nbytes / 2**20:.2f} MiB), images {image.shape} uint8 "
+            f"({image.nbytes / 2**20:.1f} MiB)\n"
+        )
         root = zarr.open_group(os.path.join(tmp, "layout.zarr"), mode="w")
-        print("| data | chunk rows | compressor | MiB on disk | write s | cold read of 64 rows ms |")
+        print(
+            "| data | chunk rows | compressor | MiB on disk | write s | cold read of 64 rows ms |"
+        )
         print("|---|---|---|---|---|---|")
         k = 0
         for chunk in (256, 4096, 16384):
@@ -79,8 +96,10 @@ def main() -> None:
                 for shuffle in ("shuffle", "bitshuffle") if codec else ("-",):
                     size, write, read = measure(root, f"a{k}", image, chunk, codec, shuffle)
                     k += 1
-                    print(f"| 64 px RGB | {chunk} | {name} {shuffle} | {size:.2f} | {write:.2f} "
-                          f"| {read:.2f} |")
+                    print(
+                        f"| 64 px RGB | {chunk} | {name} {shuffle} | {size:.2f} | {write:.2f} "
+                        f"| {read:.2f} |"
+                    )
 
 
 if __name__ == "__main__":

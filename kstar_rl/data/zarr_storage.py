@@ -590,8 +590,10 @@ class ZarrStorage(Storage):
 
 
 def _is_integer_tensor(index) -> bool:
-    return isinstance(index, torch.Tensor) and not index.is_floating_point() and (
-        index.dtype != torch.bool
+    return (
+        isinstance(index, torch.Tensor)
+        and not index.is_floating_point()
+        and (index.dtype != torch.bool)
     )
 
 
