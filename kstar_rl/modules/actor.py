@@ -1,0 +1,57 @@
+"""`KStarActor`: the policy as a TensorDict module, from observation to env keyframe action.
+
+Reads ``("observation", key)`` with the keyframe history (``[*batch, T, ...]``: `KeyframeHistory`
+in an env, `KeyframeWindow` on replay data), writes ``action`` (the next keyframe per arm:
+position, (w, x, y, z) quaternion, gripper, unnormalised: what the env takes), the whole chunk
+``action_chunk`` ``[*batch, m, 8 * arms]`` and, with the kinematic module,
+``predicted_joint_pos`` ``[*batch, m, n_joints]`` (usable as the IK posture seed).
+
+Sampling starts from Gaussian noise. Under ``set_exploration_type(DETERMINISTIC)`` (or
+``MODE``) the noise comes from a generator seeded with ``seed`` at every call, so the same
+observation gives the same action; under ``RANDOM`` it is fresh.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+from kstar_rl.modules.kstar import KStarDiffuser
+
+DETERMINISTIC_TYPES = (ExplorationType.DETERMINISTIC, ExplorationType.MODE)
+
+
+class KStarActor(TensorDictModuleBase):
+    """Args:
+    model: the `KStarDiffuser` (or its EMA copy's ``module``).
+    steps, sampler: inference steps and scheduler (default: the model's config).
+    seed: the noise seed of deterministic sampling.
+    """
+
+    def __init__(self, model: KStarDiffuser, steps: int | None = None, sampler: str | None = None,
+                 seed: int = 0):
+        super().__init__()
+        self.model = model
+        self.steps, self.sampler, self.seed = steps, sampler, seed
+        self.in_keys = [("observation", k) for k in model.required_keys()]
+        self.out_keys = ["action", "action_chunk"]
+        if model.config.use_kinematics:
+            self.out_keys.append("predicted_joint_pos")
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch = tensordict.batch_size
+        observation = tensordict.get("observation")
+        flat = observation.reshape(-1) if len(batch) else observation.unsqueeze(0)
+        generator = None
+        if exploration_type() in DETERMINISTIC_TYPES:
+            device = next(self.model.parameters()).device
+            generator = torch.Generator(device).manual_seed(self.seed)
+        chunk, joints = self.model.sample(flat, self.steps, self.sampler, generator)
+        chunk = chunk.reshape(*batch, *chunk.shape[1:])
+        tensordict.set("action_chunk", chunk)
+        tensordict.set("action", chunk[..., 0, :])
+        if joints is not None:
+            tensordict.set("predicted_joint_pos", joints.reshape(*batch, *joints.shape[1:]))
+        return tensordict

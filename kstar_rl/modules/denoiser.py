@@ -1,0 +1,74 @@
+"""The denoiser: a FiLM-conditioned residual MLP over the whole action chunk.
+
+Diffusion Policy's 1-D temporal U-Net convolves and downsamples along the action horizon
+(16 steps there); a keyframe chunk has m = 2 (at most 5) steps, too short for either, so the
+chunk is flattened and denoised by residual MLP blocks, each modulated (FiLM) by the
+conditioning [H_B, H_G, H_R] and the diffusion-step embedding. Measured in docs/policy.md.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from kstar_rl.modules.layers import FiLM, SinusoidalEmbedding
+
+
+class _Block(nn.Module):
+    def __init__(self, hidden: int, condition: int):
+        super().__init__()
+        self.norm = nn.LayerNorm(hidden)
+        self.inner = nn.Linear(hidden, hidden)
+        self.film = FiLM(hidden, condition)
+        self.outer = nn.Linear(hidden, hidden)
+        self.act = nn.Mish()
+
+    def forward(self, x: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+        h = self.act(torch.addcmul(beta, self.inner(self.norm(x)), 1 + gamma))
+        return x + self.outer(h)
+
+
+class ChunkDenoiser(nn.Module):
+    """Predicts the noise of ``[B, m, A]`` noisy chunks from step ``t`` and a condition.
+
+    The FiLM projections are linear in [condition, step embedding], so sampling projects the
+    observation's condition once (`prepare`) and adds the step's part at each step: the
+    denoising loop then runs only the MLP itself (measured in docs/performance.md).
+    """
+
+    def __init__(self, action_dim: int, chunk: int, condition_dim: int, hidden: int, blocks: int,
+                 step_dim: int):
+        super().__init__()
+        self.action_dim, self.chunk = action_dim, chunk
+        self.condition_dim = condition_dim
+        self.step = nn.Sequential(
+            SinusoidalEmbedding(step_dim), nn.Linear(step_dim, 2 * step_dim), nn.Mish(),
+            nn.Linear(2 * step_dim, step_dim),
+        )
+        condition = condition_dim + step_dim
+        self.inp = nn.Linear(chunk * action_dim, hidden)
+        self.blocks = nn.ModuleList(_Block(hidden, condition) for _ in range(blocks))
+        self.out = nn.Sequential(nn.LayerNorm(hidden), nn.Linear(hidden, chunk * action_dim))
+
+    def prepare(self, condition: torch.Tensor) -> list[torch.Tensor]:
+        """The condition's share of every block's FiLM projection (bias included)."""
+        return [
+            nn.functional.linear(
+                condition, b.film.project.weight[:, : self.condition_dim], b.film.project.bias
+            )
+            for b in self.blocks
+        ]
+
+    def step_embeddings(self, steps: torch.Tensor) -> torch.Tensor:
+        return self.step(steps)
+
+    def denoise(self, noisy: torch.Tensor, step_embedding: torch.Tensor, prepared) -> torch.Tensor:
+        x = self.inp(noisy.flatten(1))
+        for block, base in zip(self.blocks, prepared, strict=True):
+            weight = block.film.project.weight[:, self.condition_dim :]
+            gamma, beta = (base + nn.functional.linear(step_embedding, weight)).chunk(2, dim=-1)
+            x = block(x, gamma, beta)
+        return self.out(x).unflatten(-1, (self.chunk, self.action_dim))
+
+    def forward(self, noisy: torch.Tensor, step: torch.Tensor, condition: torch.Tensor):
+        return self.denoise(noisy, self.step(step), self.prepare(condition))

@@ -1,0 +1,50 @@
+"""Graph encoder H_G over the spatial-temporal robot graph: GCN (default), GAT or GraphSAGE.
+
+torch_geometric's dense convolutions (`DenseGCNConv`, `DenseGATConv`, `DenseSAGEConv`) on the
+static ``[T*N, T*N]`` adjacency: the graph is small (42 nodes) and the same for every sample,
+so a dense batched matmul is simpler and faster on CPU than scattering over an edge list.
+Node embeddings are mean-pooled over all nodes, and over the newest timestep's nodes, and
+concatenated.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
+
+from kstar_rl.robots import RobotGraph
+
+CONVOLUTIONS = {
+    "gcn": lambda a, b: DenseGCNConv(a, b),
+    "gat": lambda a, b: DenseGATConv(a, b, heads=1),
+    "sage": lambda a, b: DenseSAGEConv(a, b),
+}
+
+
+class GraphEncoder(nn.Module):
+    def __init__(self, graph: RobotGraph, kind: str = "gcn", layers: int = 4, hidden: int = 128):
+        super().__init__()
+        if kind not in CONVOLUTIONS:
+            raise ValueError(f"graph encoder must be one of {sorted(CONVOLUTIONS)}, got {kind!r}")
+        self.kind = kind
+        self.num_nodes = graph.num_nodes
+        self.nodes_per_step = graph.nodes_per_step
+        self.feature_dim = graph.feature_dim
+        # 0/1 adjacency without self loops: the dense convolutions add their own
+        self.register_buffer("adjacency", graph.adjacency(normalized=False, self_loops=False))
+        sizes = [graph.feature_dim] + [hidden] * layers
+        self.convs = nn.ModuleList(CONVOLUTIONS[kind](a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.act = nn.Mish()
+        self.out_dim = 2 * hidden
+
+    def forward(self, nodes: torch.Tensor) -> torch.Tensor:
+        expected = (self.num_nodes, self.feature_dim)
+        if nodes.shape[-2:] != expected:
+            raise ValueError(f"graph nodes must be [B, {expected[0]}, {expected[1]}], got {tuple(nodes.shape)}")
+        x = nodes.float()
+        adjacency = self.adjacency.expand(x.shape[0], -1, -1)
+        for conv in self.convs:
+            x = self.act(conv(x, adjacency))
+        newest = x[:, -self.nodes_per_step :].mean(1)
+        return torch.cat([x.mean(1), newest], -1)

@@ -1,0 +1,290 @@
+"""`KStarDiffuser`: the whole policy network (method §2–§5) as one `nn.Module`.
+
+Data flow for a batch of observations ``[B, T = history + 1, ...]`` (raw units):
+
+    low-dim keys --min-max--> StateEncoder --+                      (image mode: + ViT of the
+    text feature (frozen CLIP, cached) ------+--> FiLM fusion: H_B     newest RGB-D views)
+    joint_pos --FK--> graph nodes --GCN--> H_G
+    [H_B, H_G] --joint head--> q_hat [B, m, J] --FK--> H_R (TCP poses, normalised + 6-D)
+    noisy chunk, step, [H_B, H_G, H_R] --denoiser--> noise  -> DDPM / DDIM sampling
+    chunk [B, m, 10 * arms] --ActionCodec--> env keyframe actions [B, m, 8 * arms]
+
+Switches: ``use_graph`` drops H_G, ``use_kinematics`` drops the joint head and H_R (and
+``loss_kinematic``), ``use_language`` drops the text FiLM. DP-EE is both first switches off.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torch import nn
+
+from kstar_rl.modules.action_codec import ActionCodec
+from kstar_rl.modules.config import KStarConfig
+from kstar_rl.modules.denoiser import ChunkDenoiser
+from kstar_rl.modules.diffusion import ChunkDiffusion
+from kstar_rl.modules.fusion import FiLMFusion
+from kstar_rl.modules.graph_encoder import GraphEncoder
+from kstar_rl.modules.kinematic_head import KinematicHead
+from kstar_rl.modules.state import StateEncoder
+from kstar_rl.modules.text import TextEncoder
+from kstar_rl.modules.vision import VisionEncoder
+from kstar_rl.robots import make_robot
+from kstar_rl.transforms import MinMaxNormalize, RobotGraphFeatures
+
+LOW_DIM_KEYS = ("joint_pos", "gripper", "tcp_pose", "object_state")
+PROPRIO_KEYS = ("gripper", "tcp_pose")  # image mode's state input
+POSE_DIM = 7  # position + (w, x, y, z)
+
+
+class Conditioning(NamedTuple):
+    features: torch.Tensor  # [B, C]: [H_B, H_G, H_R] as switched on
+    joints: torch.Tensor | None  # [B, m, n_joints] predicted joint angles (kinematics on)
+
+
+def default_bounds(robot, n_objects: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Observation bounds without dataset statistics: limits and the robot's workspace."""
+    low, high = np.asarray(robot.workspace, dtype=np.float64)
+    arms = len(robot.arm_names)
+
+    def pose(count: int) -> tuple[np.ndarray, np.ndarray]:
+        lo = np.tile(np.concatenate([low, -np.ones(4)]), (count, 1))
+        hi = np.tile(np.concatenate([high, np.ones(4)]), (count, 1))
+        return lo, hi
+
+    return {
+        "joint_pos": (robot.joint_limits[:, 0], robot.joint_limits[:, 1]),
+        "gripper": (np.zeros(arms), np.ones(arms)),
+        "tcp_pose": pose(arms),
+        "object_state": pose(n_objects),
+    }
+
+
+class KStarDiffuser(nn.Module):
+    """The KStar Diffuser network.
+
+    Args:
+        config: all settings (`KStarConfig`; ``KStarConfig.cpu()`` for CPU scale).
+        statistics: `ZarrStorage.statistics()` of the training data (min/max per key); without
+            them the joint limits and the robot's workspace bound the inputs.
+        text_encoder: a `TextEncoder` (language on); loaded from ``config.text_model`` if None.
+        instruction: the task instruction whose feature is used when a batch has none.
+    """
+
+    def __init__(
+        self,
+        config: KStarConfig,
+        statistics: dict | None = None,
+        text_encoder: TextEncoder | None = None,
+        instruction: str | None = None,
+    ):
+        super().__init__()
+        self.config = c = config
+        self.robot = robot = make_robot(c.robot)
+        self.arms = len(robot.arm_names)
+        bounds = default_bounds(robot, c.n_objects)
+        for key in bounds:
+            if statistics and key in statistics:
+                bounds[key] = (statistics[key]["min"], statistics[key]["max"])
+        self.frame_shapes = {
+            "joint_pos": (robot.n_joints,),
+            "gripper": (self.arms,),
+            "tcp_pose": (self.arms, POSE_DIM),
+            "object_state": (c.n_objects, POSE_DIM),
+        }
+        for key, (low, _) in bounds.items():
+            if tuple(np.shape(low)) != self.frame_shapes[key]:
+                raise ValueError(
+                    f"statistics of {key!r} have shape {tuple(np.shape(low))}, the "
+                    f"{robot.name} observation has {self.frame_shapes[key]}"
+                )
+        self.normalizer = MinMaxNormalize(bounds)
+        tcp_low, tcp_high = (torch.as_tensor(b, dtype=torch.float32)[:, :3] for b in bounds["tcp_pose"])
+        self.codec = ActionCodec(tcp_low, tcp_high)
+
+        state_keys = LOW_DIM_KEYS if c.observation_mode == "low_dim" else PROPRIO_KEYS
+        frame_dims = {k: int(np.prod(self.frame_shapes[k])) for k in state_keys}
+        self.state_encoder = StateEncoder(frame_dims, c.timesteps, c.state_hidden)
+        observation_dim = self.state_encoder.out_dim
+        self.vision = None
+        if c.observation_mode == "image":
+            self.vision = VisionEncoder(c.vision, torch.as_tensor(robot.workspace))
+            observation_dim += self.vision.out_dim
+        text = None
+        if c.use_language:
+            text = text_encoder or TextEncoder.load(c.text_model)
+            if text.out_dim != c.text_dim:
+                raise ValueError(
+                    f"the text encoder gives {text.out_dim} features, config.text_dim is {c.text_dim}"
+                )
+        # kept out of the module tree: frozen, and only its cached features are saved
+        object.__setattr__(self, "text_encoder", text)
+        self.register_buffer("instruction_features", torch.zeros(c.text_dim))
+        self.instruction = None
+        if instruction is not None:
+            self.set_instruction(instruction)
+        self.fusion = FiLMFusion(
+            observation_dim, c.fusion_hidden, c.film_layers, c.text_dim if c.use_language else None
+        )
+        feature_dim = self.fusion.out_dim
+        self.graph_features = self.graph_encoder = None
+        if c.use_graph:
+            self.graph_features = RobotGraphFeatures(robot, c.history, inter_arm_edges=c.inter_arm_edges)
+            self.graph_encoder = GraphEncoder(
+                self.graph_features.graph, c.graph_encoder, c.graph_layers, c.graph_hidden
+            )
+            feature_dim += self.graph_encoder.out_dim
+        self.kinematic_head = None
+        condition_dim = feature_dim
+        if c.use_kinematics:
+            self.kinematic_head = KinematicHead(robot, feature_dim, c.joint_head_hidden, c.chunk, self.codec)
+            condition_dim += self.kinematic_head.pose_dim
+        self.denoiser = ChunkDenoiser(
+            self.codec.model_dim, c.chunk, condition_dim, c.denoiser_hidden, c.denoiser_blocks,
+            c.step_embedding,
+        )
+        self.diffusion = ChunkDiffusion(c.train_steps, c.beta_schedule)
+
+    # -- language --------------------------------------------------------------------------
+    def set_instruction(self, instruction: str) -> None:
+        """Compute (once, frozen CLIP) and keep the feature of the task instruction."""
+        if self.text_encoder is None:
+            raise ValueError("language is off (config.use_language=False): no instruction")
+        self.instruction_features.copy_(self.text_encoder.encode([instruction])[0])
+        self.instruction = instruction
+
+    def _text(self, observation: TensorDictBase) -> torch.Tensor | None:
+        if not self.config.use_language:
+            return None
+        if "text_features" in observation.keys():
+            return observation.get("text_features").float()
+        if self.instruction is None:
+            raise KeyError(
+                "language is on but the batch has no ('observation', 'text_features') and no "
+                "instruction was set (KStarDiffuser.set_instruction)"
+            )
+        return self.instruction_features.expand(observation.batch_size[0], -1)
+
+    # -- inputs ----------------------------------------------------------------------------
+    def required_keys(self) -> list[str]:
+        keys = list(self.state_encoder.keys)
+        if (self.config.use_graph or self.config.use_kinematics) and "joint_pos" not in keys:
+            keys.append("joint_pos")
+        return keys
+
+    def validate(self, observation: TensorDictBase) -> None:
+        """Raise naming the key when the observation is missing, misshapen or not finite."""
+        if not isinstance(observation, TensorDictBase) or observation.batch_dims != 1:
+            raise ValueError("the observation must be a TensorDict with one batch dim [B]")
+        timesteps = self.config.timesteps
+        for key in self.required_keys():
+            if key not in observation.keys():
+                raise KeyError(f"the batch has no ('observation', {key!r})")
+            value = observation.get(key)
+            expected = (timesteps, *self.frame_shapes[key])
+            if tuple(value.shape[1:]) != expected:
+                raise ValueError(
+                    f"('observation', {key!r}) must be [B, {', '.join(map(str, expected))}] "
+                    f"for {self.robot.name} with history {self.config.history}, "
+                    f"got {list(value.shape)}"
+                )
+            if value.is_floating_point() and not torch.isfinite(value).all():
+                raise ValueError(f"('observation', {key!r}) holds NaN or inf")
+
+    # -- the network -----------------------------------------------------------------------
+    def condition(self, observation: TensorDictBase) -> Conditioning:
+        """[H_B, H_G, H_R] and the predicted joint angles for a batch of observations."""
+        self.validate(observation)
+        normalised = observation.empty()
+        for key in self.state_encoder.keys:
+            normalised.set(key, self.normalizer.normalize(key, observation.get(key).float()))
+        h = self.state_encoder(normalised)
+        if self.vision is not None:
+            newest = {
+                group: {n: observation.get((group, n))[:, -1] for n in self.config.vision.cameras}
+                for group in ("rgb", "depth", "points")
+                if group in observation.keys()
+            }
+            if "rgb" not in newest:
+                raise KeyError("image mode needs ('observation', 'rgb', <camera>) for every camera")
+            h = torch.cat([h, self.vision(newest["rgb"], newest.get("depth"), newest.get("points"))], -1)
+        parts = [self.fusion(h, self._text(observation))]
+        if self.graph_encoder is not None:
+            if "graph_nodes" in observation.keys():
+                nodes = observation.get("graph_nodes")
+            else:
+                nodes = self.graph_features._apply_transform(observation.get("joint_pos").float())
+            parts.append(self.graph_encoder(nodes))
+        joints = None
+        if self.kinematic_head is not None:
+            joints, pose = self.kinematic_head(torch.cat(parts, -1))
+            parts.append(pose)
+        return Conditioning(torch.cat(parts, -1), joints)
+
+    def losses(self, batch: TensorDictBase, generator: torch.Generator | None = None) -> dict:
+        """Unweighted ``diffusion_mse`` (noise prediction, masked by ``action_is_pad``) and
+        ``joint_mse`` (predicted vs demonstrated joints at the target keyframes)."""
+        c = self.config
+        for key in ("observation", "action"):
+            if key not in batch.keys():
+                raise KeyError(f"the batch has no {key!r}")
+        action = batch.get("action")
+        if tuple(action.shape[1:]) != (c.chunk, self.codec.env_dim):
+            raise ValueError(
+                f"'action' must be [B, {c.chunk}, {self.codec.env_dim}] (chunk x env keyframe), "
+                f"got {list(action.shape)}"
+            )
+        if not torch.isfinite(action).all():
+            raise ValueError("'action' holds NaN or inf")
+        pad = batch.get("action_is_pad", None)
+        valid = torch.ones(action.shape[:2]) if pad is None else (~pad.bool()).float()
+        valid = valid.to(action.device).unsqueeze(-1)
+        clean = self.codec.encode(action.float())
+        noisy, noise, step = self.diffusion.add_noise(clean, generator)
+        conditioning = self.condition(batch.get("observation"))
+        predicted = self.denoiser(noisy, step, conditioning.features)
+        count = valid.sum().clamp(min=1)
+        diffusion_mse = ((predicted - noise).square() * valid).sum() / (count * clean.shape[-1])
+        joint_mse = torch.zeros((), device=action.device)
+        if conditioning.joints is not None:
+            if "target_joint_pos" not in batch.keys():
+                raise KeyError("the kinematic module needs 'target_joint_pos' in the batch")
+            target = batch.get("target_joint_pos").float()
+            if tuple(target.shape[1:]) != (c.chunk, self.robot.n_joints):
+                raise ValueError(
+                    f"'target_joint_pos' must be [B, {c.chunk}, {self.robot.n_joints}], "
+                    f"got {list(target.shape)}"
+                )
+            squared = (conditioning.joints - target).square() * valid
+            joint_mse = squared.sum() / (count * self.robot.n_joints)
+        return {"diffusion_mse": diffusion_mse, "joint_mse": joint_mse}
+
+    @torch.inference_mode()
+    def sample(
+        self,
+        observation: TensorDictBase,
+        steps: int | None = None,
+        sampler: str | None = None,
+        generator: torch.Generator | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """-> (env keyframe actions ``[B, m, 8 * arms]``, predicted joints or None)."""
+        c = self.config
+        kind, steps = sampler or c.sampler, steps or c.inference_steps
+        conditioning = self.condition(observation)
+        features = conditioning.features
+        prepared = self.denoiser.prepare(features)
+        timesteps = self.diffusion.timesteps(kind, steps).to(features.device)
+        embeddings = self.denoiser.step_embeddings(timesteps)  # one batched call for the chain
+        batch = features.shape[0]
+        chunk = self.diffusion.sample(
+            lambda x, k: self.denoiser.denoise(x, embeddings[k].expand(batch, -1), prepared),
+            (batch, c.chunk, self.codec.model_dim),
+            kind,
+            steps,
+            generator,
+            features.device,
+        )
+        return self.codec.decode(chunk), conditioning.joints

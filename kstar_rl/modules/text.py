@@ -1,0 +1,48 @@
+"""Text encoder: a frozen CLIP text model; features computed once per instruction (method §2).
+
+`TextEncoder.load(name_or_path)` reads a hub name (through the local cache) or a local
+directory holding a CLIP text model and its tokenizer. The pooled ([CLS]/EOS) feature is used;
+it is computed once per instruction and cached, and the CLIP weights never train. Tests use a
+tiny randomly initialised CLIP saved to a directory, through the same loading code.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class TextEncoder(nn.Module):
+    def __init__(self, model, tokenizer):
+        super().__init__()
+        self.model = model.eval().requires_grad_(False)
+        self.tokenizer = tokenizer
+        self.out_dim = int(model.config.hidden_size)
+        self._cache: dict[str, torch.Tensor] = {}
+
+    @classmethod
+    def load(cls, name_or_path: str) -> TextEncoder:
+        from transformers import CLIPTextModel, CLIPTokenizer
+
+        try:
+            tokenizer = CLIPTokenizer.from_pretrained(name_or_path)
+            model = CLIPTextModel.from_pretrained(name_or_path)
+        except OSError as error:
+            raise FileNotFoundError(
+                f"no CLIP text model at {name_or_path!r} (a local directory or a cached hub "
+                f"name); download it once with `CLIPTextModel.from_pretrained` where the "
+                f"network is reachable, or switch language off (use_language=False): {error}"
+            ) from None
+        return cls(model, tokenizer)
+
+    @torch.no_grad()
+    def encode(self, instructions: list[str]) -> torch.Tensor:
+        """``[len(instructions), out_dim]`` pooled features (cached per instruction)."""
+        todo = [s for s in dict.fromkeys(instructions) if s not in self._cache]
+        if todo:
+            tokens = self.tokenizer(todo, padding="max_length", truncation=True,
+                                    max_length=self.tokenizer.model_max_length,
+                                    return_tensors="pt")
+            pooled = self.model(**tokens).pooler_output
+            self._cache.update(zip(todo, pooled, strict=True))
+        return torch.stack([self._cache[s] for s in instructions])

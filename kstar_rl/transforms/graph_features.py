@@ -1,0 +1,69 @@
+"""`RobotGraphFeatures`: joint angles of the current and previous keyframes -> graph nodes.
+
+FK (pytorch-kinematics) gives every joint's world position at each of the ``T`` timesteps;
+`RobotGraph.node_features` turns them into the spatial-temporal graph's node features. The
+adjacency is static and lives with the graph encoder. Works in an env (after
+`KeyframeHistory`) and on replay samples alike: it reads ``[..., T, n_joints]``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import NestedKey, TensorDictBase
+from torchrl.data import Unbounded
+from torchrl.envs.transforms import Transform
+
+from kstar_rl.robots import Kinematics, RobotGraph
+from kstar_rl.robots.description import BimanualRobot
+
+JOINTS_KEY = ("observation", "joint_pos")
+GRAPH_NODES_KEY = ("observation", "graph_nodes")
+
+
+class RobotGraphFeatures(Transform):
+    """``[..., T, n_joints]`` joint angles -> ``[..., T*N, D]`` node features.
+
+    Args:
+        robot: the bimanual robot.
+        history: previous keyframes (T = history + 1), as in `KeyframeHistory`.
+        in_key, out_key: where the joint angles are read and the nodes written.
+    """
+
+    def __init__(
+        self,
+        robot: BimanualRobot,
+        history: int = 2,
+        in_key: NestedKey = JOINTS_KEY,
+        out_key: NestedKey = GRAPH_NODES_KEY,
+        inter_arm_edges: bool = False,
+    ):
+        super().__init__(in_keys=[in_key], out_keys=[out_key])
+        self.robot = robot
+        self.graph = RobotGraph(robot, history=history, inter_arm_edges=inter_arm_edges)
+        self.kinematics = Kinematics(robot)
+
+    @property
+    def node_shape(self) -> tuple[int, int]:
+        return self.graph.num_nodes, self.graph.feature_dim
+
+    def _apply_transform(self, joint_angles: torch.Tensor) -> torch.Tensor:
+        expected = (self.graph.timesteps, self.robot.n_joints)
+        if joint_angles.shape[-2:] != expected:
+            raise ValueError(
+                f"{self.in_keys[0]!r} must have shape [..., {expected[0]}, {expected[1]}] "
+                f"(T = history + 1 timesteps of {self.robot.name} joints), "
+                f"got {tuple(joint_angles.shape)}"
+            )
+        features = self.graph.features_from_joint_angles(joint_angles, self.kinematics)
+        return features.to(joint_angles.dtype)
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
+        return self._call(tensordict_reset)
+
+    def transform_observation_spec(self, observation_spec):
+        spec = observation_spec[self.in_keys[0]]
+        batch = spec.shape[:-2]
+        observation_spec[self.out_keys[0]] = Unbounded(
+            shape=(*batch, *self.node_shape), dtype=spec.dtype, device=spec.device
+        )
+        return observation_spec

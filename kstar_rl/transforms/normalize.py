@@ -1,0 +1,109 @@
+"""`MinMaxNormalize`: dataset min-max statistics -> [-1, 1], invertible (Diffusion Policy's rule).
+
+Statistics come from `ZarrStorage.statistics()` (per data key, per feature). Features whose
+range is zero map to 0. Forward normalises ``in_keys``; the inverse maps ``in_keys_inv`` back
+(for actions written by a policy in normalised units).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from tensordict import NestedKey
+from torchrl.envs.transforms import Transform
+
+RANGE_EPS = 1e-6
+
+
+class MinMaxNormalize(Transform):
+    """``x -> 2 (x - min) / (max - min) - 1`` per feature; inverse on ``in_keys_inv``.
+
+    Args:
+        bounds: key -> (min, max) tensors broadcastable to one frame of that key.
+        in_keys: keys normalised on the way in (observations).
+        in_keys_inv: keys de-normalised on the way out (actions); their bounds are in ``bounds``.
+    """
+
+    def __init__(
+        self,
+        bounds: Mapping[NestedKey, tuple[torch.Tensor, torch.Tensor]],
+        in_keys: Sequence[NestedKey] = (),
+        in_keys_inv: Sequence[NestedKey] = (),
+    ):
+        missing = [k for k in (*in_keys, *in_keys_inv) if k not in bounds]
+        if missing:
+            raise KeyError(f"no statistics for {missing}; have {list(bounds)}")
+        super().__init__(
+            in_keys=list(in_keys),
+            out_keys=list(in_keys),
+            in_keys_inv=list(in_keys_inv),
+            out_keys_inv=list(in_keys_inv),
+        )
+        self._names = {}
+        for k, (key, (low, high)) in enumerate(bounds.items()):
+            low = torch.as_tensor(low, dtype=torch.float32)
+            high = torch.as_tensor(high, dtype=torch.float32)
+            if low.shape != high.shape or torch.any(high < low):
+                raise ValueError(f"bounds of {key!r} must be min <= max of one shape")
+            self.register_buffer(f"low_{k}", low)
+            self.register_buffer(f"high_{k}", high)
+            self._names[key] = k
+
+    @classmethod
+    def from_statistics(
+        cls,
+        statistics: Mapping[str, Mapping[str, torch.Tensor]],
+        keys: Sequence[str],
+        prefix: NestedKey | None = "observation",
+        inverse_keys: Sequence[str] = (),
+    ) -> MinMaxNormalize:
+        """From `ZarrStorage.statistics()`: ``keys`` normalised under ``prefix``."""
+
+        def nested(name: str) -> NestedKey:
+            parts = tuple(name.split("/"))
+            if prefix is None:
+                return parts if len(parts) > 1 else parts[0]
+            head = (prefix,) if isinstance(prefix, str) else tuple(prefix)
+            return (*head, *parts)
+
+        absent = [k for k in (*keys, *inverse_keys) if k not in statistics]
+        if absent:
+            raise KeyError(f"no statistics for {absent}; the store has {sorted(statistics)}")
+        bounds = {nested(k): (statistics[k]["min"], statistics[k]["max"]) for k in keys}
+        bounds.update({k: (statistics[k]["min"], statistics[k]["max"]) for k in inverse_keys})
+        return cls(bounds, [nested(k) for k in keys], list(inverse_keys))
+
+    def bounds(self, key: NestedKey) -> tuple[torch.Tensor, torch.Tensor]:
+        k = self._names[key]
+        return getattr(self, f"low_{k}"), getattr(self, f"high_{k}")
+
+    def normalize(self, key: NestedKey, value: torch.Tensor) -> torch.Tensor:
+        low, high = self.bounds(key)
+        span = (high - low).to(value)
+        scaled = 2 * (value - low.to(value)) / span.clamp(min=RANGE_EPS) - 1
+        return torch.where(span > RANGE_EPS, scaled, torch.zeros_like(scaled))
+
+    def denormalize(self, key: NestedKey, value: torch.Tensor) -> torch.Tensor:
+        low, high = self.bounds(key)
+        return (value + 1) / 2 * (high - low).to(value) + low.to(value)
+
+    def _call(self, next_tensordict):
+        for key in self.in_keys:
+            if key in next_tensordict.keys(include_nested=True):
+                next_tensordict.set(key, self.normalize(key, next_tensordict.get(key)))
+        return next_tensordict
+
+    forward = _call
+
+    def _reset(self, tensordict, tensordict_reset):
+        return self._call(tensordict_reset)
+
+    def _inv_call(self, tensordict):
+        for key in self.in_keys_inv:
+            if key in tensordict.keys(include_nested=True):
+                tensordict.set(key, self.denormalize(key, tensordict.get(key)))
+        return tensordict
+
+    def transform_observation_spec(self, observation_spec):
+        return observation_spec  # same shapes and dtypes; values now in [-1, 1]

@@ -1,0 +1,119 @@
+"""Shapes for both robots and every switch; the actor's outputs; image mode; errors."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from policy_batches import policy_batch
+
+from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss, VisionConfig
+
+SWITCHES = [
+    dict(),
+    dict(use_graph=False),
+    dict(use_kinematics=False),
+    dict(use_graph=False, use_kinematics=False),  # DP-EE
+    dict(history=0),
+    dict(history=1, chunk=1),
+    dict(chunk=5),
+    dict(graph_encoder="gat"),
+    dict(graph_encoder="sage", inter_arm_edges=True),
+    dict(sampler="ddpm", inference_steps=3),
+]
+
+
+@pytest.mark.parametrize("robot", ["panda", "aloha"])
+@pytest.mark.parametrize("switches", SWITCHES, ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()) or "full")
+def test_losses_and_actions_have_the_right_shapes(robot, switches):
+    config = KStarConfig.cpu(robot=robot, **switches)
+    torch.manual_seed(0)
+    model = KStarDiffuser(config)
+    batch = policy_batch(robot, batch=3, history=config.history, chunk=config.chunk)
+    losses = KStarDiffuserLoss(model)(batch)
+    for key in ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse"):
+        assert losses[key].shape == () and torch.isfinite(losses[key]), key
+    if not config.use_kinematics:
+        assert losses["loss_kinematic"] == 0
+    out = KStarActor(model)(batch.select("observation"))
+    n_joints = model.robot.n_joints
+    assert out["action"].shape == (3, 16)
+    assert out["action_chunk"].shape == (3, config.chunk, 16)
+    assert ("predicted_joint_pos" in out.keys()) == config.use_kinematics
+    if config.use_kinematics:
+        assert out["predicted_joint_pos"].shape == (3, config.chunk, n_joints)
+    quaternions = out["action"].unflatten(-1, (2, 8))[..., 3:7]
+    torch.testing.assert_close(quaternions.norm(dim=-1), torch.ones(3, 2))
+    assert (quaternions[..., 0] >= 0).all()
+
+
+def test_unbatched_and_multi_dim_batches():
+    model = KStarDiffuser(KStarConfig.cpu())
+    actor = KStarActor(model)
+    single = policy_batch(batch=1).select("observation")[0]
+    assert actor(single.clone())["action"].shape == (16,)
+    grid = torch.stack([policy_batch(batch=2, seed=s).select("observation") for s in (1, 2)])
+    assert actor(grid)["action_chunk"].shape == (2, 2, 2, 16)
+
+
+def test_image_mode_with_depth_and_point_channels():
+    vision = VisionConfig(cameras=("front", "overhead"), image_size=32, patch_size=16, layers=2)
+    config = KStarConfig.cpu(observation_mode="image", vision=vision)
+    model = KStarDiffuser(config)
+    batch = policy_batch(batch=2, cameras=("front", "overhead"))
+    losses = KStarDiffuserLoss(model)(batch)
+    (losses["loss_diffusion"] + losses["loss_kinematic"]).backward()
+    assert model.vision.patchify.weight.grad.abs().sum() > 0
+    assert model.vision.channels == 7  # RGB + depth + xyz
+    assert KStarActor(model)(batch.select("observation"))["action"].shape == (2, 16)
+    with pytest.raises(ValueError, match="rgb 'front' must be"):
+        KStarActor(model)(policy_batch(batch=2, cameras=("front", "overhead"), image_size=48))
+
+
+def test_malformed_batches_name_the_key():
+    model = KStarDiffuser(KStarConfig.cpu())
+    loss = KStarDiffuserLoss(model)
+    batch = policy_batch()
+    missing = batch.clone()
+    del missing["observation", "tcp_pose"]
+    with pytest.raises(KeyError, match=r"\('observation', 'tcp_pose'\)"):
+        loss(missing)
+    aloha = policy_batch("aloha")
+    with pytest.raises(ValueError, match=r"\('observation', 'joint_pos'\) must be \[B, 3, 14\]"):
+        loss(aloha)
+    nan = batch.clone()
+    nan["observation", "gripper"][0, 1, 0] = float("nan")
+    with pytest.raises(ValueError, match=r"\('observation', 'gripper'\) holds NaN"):
+        loss(nan)
+    short = batch.clone()
+    short["action"] = short["action"][..., :14]
+    with pytest.raises(ValueError, match=r"'action' must be \[B, 2, 16\]"):
+        loss(short)
+    no_joints = batch.exclude("target_joint_pos")
+    with pytest.raises(KeyError, match="target_joint_pos"):
+        loss(no_joints)
+
+
+def test_loss_keys_are_configurable_like_torchrl_losses():
+    model = KStarDiffuser(KStarConfig.cpu())
+    loss = KStarDiffuserLoss(model)
+    loss.set_keys(action="expert_keyframes", target_joint_pos="expert_joints")
+    batch = policy_batch()
+    batch.rename_key_("action", "expert_keyframes")
+    batch.rename_key_("target_joint_pos", "expert_joints")
+    assert torch.isfinite(loss(batch)["loss_diffusion"])
+    assert "expert_keyframes" in loss.in_keys
+    with pytest.raises(ValueError, match="loss_lambda must be in"):
+        KStarDiffuserLoss(model, loss_lambda=1.5)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="graph_encoder must be one of"):
+        KStarConfig.cpu(graph_encoder="mpnn")
+    with pytest.raises(ValueError, match="inference_steps must be in"):
+        KStarConfig.cpu(inference_steps=0)
+    dp = KStarConfig.cpu().dp_ee()
+    assert not dp.use_graph and not dp.use_kinematics
+    paper = KStarConfig.paper()
+    assert (paper.vision.patch_size, paper.vision.hidden, paper.vision.layers) == (16, 64, 6)
+    assert (paper.graph_layers, paper.graph_hidden, paper.film_layers) == (4, 128, 3)
+    assert (paper.lr, paper.weight_decay, paper.batch_size, paper.loss_lambda) == (2e-4, 1e-6, 64, 0.9)
