@@ -79,7 +79,9 @@ class ActionCodec(nn.Module):
 
     def decode(self, encoded: torch.Tensor) -> torch.Tensor:
         if encoded.shape[-1] != self.model_dim:
-            raise ValueError(f"model actions must have {self.model_dim} numbers, got {encoded.shape}")
+            raise ValueError(
+                f"model actions must have {self.model_dim} numbers, got {encoded.shape}"
+            )
         arm = encoded.unflatten(-1, (self.arms, MODEL_ARM_DIM))
         position = (arm[..., :3] + 1) / 2 * self._span() + self.position_low
         quaternion = matrix_to_quaternion(rotation_from_6d(arm[..., 3:9]))

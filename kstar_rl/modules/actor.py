@@ -30,8 +30,13 @@ class KStarActor(TensorDictModuleBase):
     seed: the noise seed of deterministic sampling.
     """
 
-    def __init__(self, model: KStarDiffuser, steps: int | None = None, sampler: str | None = None,
-                 seed: int = 0):
+    def __init__(
+        self,
+        model: KStarDiffuser,
+        steps: int | None = None,
+        sampler: str | None = None,
+        seed: int = 0,
+    ):
         super().__init__()
         self.model = model
         self.steps, self.sampler, self.seed = steps, sampler, seed

@@ -11,7 +11,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-PAPER_CAMERAS = ("front", "overhead", "left_shoulder", "right_shoulder", "left_wrist", "right_wrist")
+PAPER_CAMERAS = (
+    "front",
+    "overhead",
+    "left_shoulder",
+    "right_shoulder",
+    "left_wrist",
+    "right_wrist",
+)
 OBSERVATION_MODES = ("low_dim", "image")
 GRAPH_ENCODERS = ("gcn", "gat", "sage")
 SAMPLERS = ("ddpm", "ddim")
@@ -85,7 +92,9 @@ class KStarConfig:
             if not ok:
                 raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
         if self.history < 0 or self.chunk < 1:
-            raise ValueError(f"history must be >= 0 and chunk >= 1, got {self.history}, {self.chunk}")
+            raise ValueError(
+                f"history must be >= 0 and chunk >= 1, got {self.history}, {self.chunk}"
+            )
         if not 0.0 <= self.loss_lambda <= 1.0:
             raise ValueError(f"loss_lambda must be in [0, 1], got {self.loss_lambda}")
         if self.inference_steps < 1 or self.inference_steps > self.train_steps:

@@ -36,13 +36,22 @@ class ChunkDenoiser(nn.Module):
     denoising loop then runs only the MLP itself (measured in docs/performance.md).
     """
 
-    def __init__(self, action_dim: int, chunk: int, condition_dim: int, hidden: int, blocks: int,
-                 step_dim: int):
+    def __init__(
+        self,
+        action_dim: int,
+        chunk: int,
+        condition_dim: int,
+        hidden: int,
+        blocks: int,
+        step_dim: int,
+    ):
         super().__init__()
         self.action_dim, self.chunk = action_dim, chunk
         self.condition_dim = condition_dim
         self.step = nn.Sequential(
-            SinusoidalEmbedding(step_dim), nn.Linear(step_dim, 2 * step_dim), nn.Mish(),
+            SinusoidalEmbedding(step_dim),
+            nn.Linear(step_dim, 2 * step_dim),
+            nn.Mish(),
             nn.Linear(2 * step_dim, step_dim),
         )
         condition = condition_dim + step_dim

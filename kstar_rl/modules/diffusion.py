@@ -30,9 +30,12 @@ class ChunkDiffusion:
 
     def add_noise(self, clean: torch.Tensor, generator: torch.Generator | None = None):
         """-> (noisy, noise, step) with one uniformly drawn step per sample."""
-        noise = torch.randn(clean.shape, generator=generator, device=clean.device, dtype=clean.dtype)
-        step = torch.randint(0, self.train_steps, (clean.shape[0],), generator=generator,
-                             device=clean.device)
+        noise = torch.randn(
+            clean.shape, generator=generator, device=clean.device, dtype=clean.dtype
+        )
+        step = torch.randint(
+            0, self.train_steps, (clean.shape[0],), generator=generator, device=clean.device
+        )
         return self.scheduler.add_noise(clean, noise, step), noise, step
 
     def sampler(self, kind: str, steps: int):

@@ -17,7 +17,9 @@ class FiLMFusion(nn.Module):
     def __init__(self, in_dim: int, hidden: int, layers: int, text_dim: int | None):
         super().__init__()
         self.upsample = nn.Linear(in_dim, hidden)
-        self.films = nn.ModuleList(FiLM(hidden, text_dim) for _ in range(layers)) if text_dim else None
+        self.films = (
+            nn.ModuleList(FiLM(hidden, text_dim) for _ in range(layers)) if text_dim else None
+        )
         self.blocks = nn.ModuleList(mlp([hidden, hidden, hidden]) for _ in range(layers))
         self.norm = nn.LayerNorm(hidden)
         self.out_dim = hidden
@@ -27,7 +29,9 @@ class FiLMFusion(nn.Module):
         for k, block in enumerate(self.blocks):
             if self.films is not None:
                 if text is None:
-                    raise ValueError("this fusion module is language-conditioned: pass text features")
+                    raise ValueError(
+                        "this fusion module is language-conditioned: pass text features"
+                    )
                 x = self.films[k](x, text)
             x = x + block(x)
         return self.norm(x)

@@ -9,6 +9,8 @@ concatenated.
 
 from __future__ import annotations
 
+import itertools
+
 import torch
 from torch import nn
 from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
@@ -34,14 +36,16 @@ class GraphEncoder(nn.Module):
         # 0/1 adjacency without self loops: the dense convolutions add their own
         self.register_buffer("adjacency", graph.adjacency(normalized=False, self_loops=False))
         sizes = [graph.feature_dim] + [hidden] * layers
-        self.convs = nn.ModuleList(CONVOLUTIONS[kind](a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+        self.convs = nn.ModuleList(CONVOLUTIONS[kind](a, b) for a, b in itertools.pairwise(sizes))
         self.act = nn.Mish()
         self.out_dim = 2 * hidden
 
     def forward(self, nodes: torch.Tensor) -> torch.Tensor:
         expected = (self.num_nodes, self.feature_dim)
         if nodes.shape[-2:] != expected:
-            raise ValueError(f"graph nodes must be [B, {expected[0]}, {expected[1]}], got {tuple(nodes.shape)}")
+            raise ValueError(
+                f"graph nodes must be [B, {expected[0]}, {expected[1]}], got {tuple(nodes.shape)}"
+            )
         x = nodes.float()
         adjacency = self.adjacency.expand(x.shape[0], -1, -1)
         for conv in self.convs:

@@ -19,7 +19,9 @@ from kstar_rl.robots.description import BimanualRobot
 
 
 class KinematicHead(nn.Module):
-    def __init__(self, robot: BimanualRobot, in_dim: int, hidden: int, chunk: int, codec: ActionCodec):
+    def __init__(
+        self, robot: BimanualRobot, in_dim: int, hidden: int, chunk: int, codec: ActionCodec
+    ):
         super().__init__()
         self.robot = robot
         self.chunk = chunk

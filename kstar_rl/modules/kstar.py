@@ -102,7 +102,9 @@ class KStarDiffuser(nn.Module):
                     f"{robot.name} observation has {self.frame_shapes[key]}"
                 )
         self.normalizer = MinMaxNormalize(bounds)
-        tcp_low, tcp_high = (torch.as_tensor(b, dtype=torch.float32)[:, :3] for b in bounds["tcp_pose"])
+        tcp_low, tcp_high = (
+            torch.as_tensor(b, dtype=torch.float32)[:, :3] for b in bounds["tcp_pose"]
+        )
         self.codec = ActionCodec(tcp_low, tcp_high)
 
         state_keys = LOW_DIM_KEYS if c.observation_mode == "low_dim" else PROPRIO_KEYS
@@ -118,7 +120,8 @@ class KStarDiffuser(nn.Module):
             text = text_encoder or TextEncoder.load(c.text_model)
             if text.out_dim != c.text_dim:
                 raise ValueError(
-                    f"the text encoder gives {text.out_dim} features, config.text_dim is {c.text_dim}"
+                    f"the text encoder gives {text.out_dim} features, "
+                    f"config.text_dim is {c.text_dim}"
                 )
         # kept out of the module tree: frozen, and only its cached features are saved
         object.__setattr__(self, "text_encoder", text)
@@ -132,7 +135,9 @@ class KStarDiffuser(nn.Module):
         feature_dim = self.fusion.out_dim
         self.graph_features = self.graph_encoder = None
         if c.use_graph:
-            self.graph_features = RobotGraphFeatures(robot, c.history, inter_arm_edges=c.inter_arm_edges)
+            self.graph_features = RobotGraphFeatures(
+                robot, c.history, inter_arm_edges=c.inter_arm_edges
+            )
             self.graph_encoder = GraphEncoder(
                 self.graph_features.graph, c.graph_encoder, c.graph_layers, c.graph_hidden
             )
@@ -140,10 +145,16 @@ class KStarDiffuser(nn.Module):
         self.kinematic_head = None
         condition_dim = feature_dim
         if c.use_kinematics:
-            self.kinematic_head = KinematicHead(robot, feature_dim, c.joint_head_hidden, c.chunk, self.codec)
+            self.kinematic_head = KinematicHead(
+                robot, feature_dim, c.joint_head_hidden, c.chunk, self.codec
+            )
             condition_dim += self.kinematic_head.pose_dim
         self.denoiser = ChunkDenoiser(
-            self.codec.model_dim, c.chunk, condition_dim, c.denoiser_hidden, c.denoiser_blocks,
+            self.codec.model_dim,
+            c.chunk,
+            condition_dim,
+            c.denoiser_hidden,
+            c.denoiser_blocks,
             c.step_embedding,
         )
         self.diffusion = ChunkDiffusion(c.train_steps, c.beta_schedule)
@@ -210,7 +221,9 @@ class KStarDiffuser(nn.Module):
             }
             if "rgb" not in newest:
                 raise KeyError("image mode needs ('observation', 'rgb', <camera>) for every camera")
-            h = torch.cat([h, self.vision(newest["rgb"], newest.get("depth"), newest.get("points"))], -1)
+            h = torch.cat(
+                [h, self.vision(newest["rgb"], newest.get("depth"), newest.get("points"))], -1
+            )
         parts = [self.fusion(h, self._text(observation))]
         if self.graph_encoder is not None:
             if "graph_nodes" in observation.keys():

@@ -91,11 +91,16 @@ class KStarDiffuserLoss(LossModule):
     def forward(self, tensordict: TensorDictBase, generator: torch.Generator | None = None):
         keys = self.tensor_keys
         batch = TensorDict(
-            {"observation": tensordict.get(keys.observation), "action": tensordict.get(keys.action)},
+            {
+                "observation": tensordict.get(keys.observation),
+                "action": tensordict.get(keys.action),
+            },
             batch_size=tensordict.batch_size[:1],
         )
-        for name, key in (("action_is_pad", keys.action_is_pad),
-                          ("target_joint_pos", keys.target_joint_pos)):
+        for name, key in (
+            ("action_is_pad", keys.action_is_pad),
+            ("target_joint_pos", keys.target_joint_pos),
+        ):
             if key in tensordict.keys(include_nested=True):
                 batch.set(name, tensordict.get(key))
         losses = self.model.losses(batch, generator)

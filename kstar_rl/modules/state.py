@@ -18,7 +18,9 @@ class StateEncoder(nn.Module):
         self.keys = tuple(frame_dims)
         self.frame_dims = dict(frame_dims)
         self.timesteps = timesteps
-        self.net = mlp([timesteps * sum(frame_dims.values()), hidden, hidden], final_activation=True)
+        self.net = mlp(
+            [timesteps * sum(frame_dims.values()), hidden, hidden], final_activation=True
+        )
         self.out_dim = hidden
 
     def forward(self, observation) -> torch.Tensor:

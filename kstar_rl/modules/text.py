@@ -40,9 +40,13 @@ class TextEncoder(nn.Module):
         """``[len(instructions), out_dim]`` pooled features (cached per instruction)."""
         todo = [s for s in dict.fromkeys(instructions) if s not in self._cache]
         if todo:
-            tokens = self.tokenizer(todo, padding="max_length", truncation=True,
-                                    max_length=self.tokenizer.model_max_length,
-                                    return_tensors="pt")
+            tokens = self.tokenizer(
+                todo,
+                padding="max_length",
+                truncation=True,
+                max_length=self.tokenizer.model_max_length,
+                return_tensors="pt",
+            )
             pooled = self.model(**tokens).pooler_output
             self._cache.update(zip(todo, pooled, strict=True))
         return torch.stack([self._cache[s] for s in instructions])

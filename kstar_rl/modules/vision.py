@@ -32,8 +32,13 @@ class VisionEncoder(nn.Module):
         nn.init.trunc_normal_(self.position, std=0.02)
         nn.init.trunc_normal_(self.view, std=0.02)
         layer = nn.TransformerEncoderLayer(
-            c.hidden, c.heads, c.mlp, c.dropout, activation=activation(c.activation),
-            batch_first=True, norm_first=True,
+            c.hidden,
+            c.heads,
+            c.mlp,
+            c.dropout,
+            activation=activation(c.activation),
+            batch_first=True,
+            norm_first=True,
         )
         self.transformer = nn.TransformerEncoder(layer, c.layers, enable_nested_tensor=False)
         self.norm = nn.LayerNorm(c.hidden)
@@ -41,7 +46,8 @@ class VisionEncoder(nn.Module):
         self.out_dim = c.hidden
 
     def forward(self, rgb: dict, depth: dict | None = None, points: dict | None = None):
-        """Per camera: rgb ``[B, H, W, 3]`` uint8, depth ``[B, H, W]`` m, points ``[B, H, W, 3]``."""
+        """Per camera: rgb ``[B, H, W, 3]`` uint8, depth ``[B, H, W]`` (m), points
+        ``[B, H, W, 3]`` (world frame)."""
         c = self.config
         views = []
         for name in c.cameras:

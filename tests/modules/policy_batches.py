@@ -8,8 +8,15 @@ from tensordict import TensorDict
 from kstar_rl.robots import Kinematics, make_robot
 
 
-def policy_batch(robot_name: str = "panda", batch: int = 4, history: int = 2, chunk: int = 2,
-                 seed: int = 0, cameras: tuple[str, ...] = (), image_size: int = 32) -> TensorDict:
+def policy_batch(
+    robot_name: str = "panda",
+    batch: int = 4,
+    history: int = 2,
+    chunk: int = 2,
+    seed: int = 0,
+    cameras: tuple[str, ...] = (),
+    image_size: int = 32,
+) -> TensorDict:
     """Random in-limit joints with consistent FK poses; actions are FK poses of random joints."""
     generator = torch.Generator().manual_seed(seed)
     robot = make_robot(robot_name)
@@ -30,7 +37,9 @@ def policy_batch(robot_name: str = "panda", batch: int = 4, history: int = 2, ch
     gripper_target = (torch.rand(batch, chunk, 2, generator=generator) > 0.5).float()
     action = torch.cat([poses(q_target), gripper_target.unsqueeze(-1)], -1).flatten(-2)
     obj = torch.zeros(batch, t, 1, 7)
-    obj[..., :3] = torch.tensor([0.2, 0.0, 0.8]) + 0.05 * torch.randn(batch, t, 1, 3, generator=generator)
+    obj[..., :3] = torch.tensor([0.2, 0.0, 0.8]) + 0.05 * torch.randn(
+        batch, t, 1, 3, generator=generator
+    )
     obj[..., 3] = 1.0
     observation = {
         "joint_pos": q_obs,
@@ -40,8 +49,10 @@ def policy_batch(robot_name: str = "panda", batch: int = 4, history: int = 2, ch
     }
     if cameras:
         size = (batch, t, image_size, image_size)
-        observation["rgb"] = {c: torch.randint(0, 255, (*size, 3), generator=generator,
-                                               dtype=torch.uint8) for c in cameras}
+        observation["rgb"] = {
+            c: torch.randint(0, 255, (*size, 3), generator=generator, dtype=torch.uint8)
+            for c in cameras
+        }
         observation["depth"] = {c: torch.rand(size, generator=generator) for c in cameras}
         observation["points"] = {c: torch.rand((*size, 3), generator=generator) for c in cameras}
     return TensorDict(

@@ -63,8 +63,12 @@ def _statistics(batch) -> dict:
     for key in ("joint_pos", "gripper", "object_state"):
         flat = observation[key].flatten(0, 1)
         stats[key] = {"min": flat.min(0).values, "max": flat.max(0).values}
-    poses = torch.cat([observation["tcp_pose"].flatten(0, 1),
-                       batch["action"].unflatten(-1, (2, 8))[..., :7].flatten(0, 1)])
+    poses = torch.cat(
+        [
+            observation["tcp_pose"].flatten(0, 1),
+            batch["action"].unflatten(-1, (2, 8))[..., :7].flatten(0, 1),
+        ]
+    )
     stats["tcp_pose"] = {"min": poses.min(0).values, "max": poses.max(0).values}
     return stats
 
@@ -72,8 +76,13 @@ def _statistics(batch) -> dict:
 def test_overfits_a_tiny_dataset_and_samples_approach_the_targets():
     """Four windows, repeated to a batch of 64 (fresh noise and steps each time), 400 steps."""
     torch.manual_seed(0)
-    config = KStarConfig.cpu(denoiser_hidden=128, state_hidden=128, fusion_hidden=128,
-                             joint_head_hidden=128, graph_hidden=32)
+    config = KStarConfig.cpu(
+        denoiser_hidden=128,
+        state_hidden=128,
+        fusion_hidden=128,
+        joint_head_hidden=128,
+        graph_hidden=32,
+    )
     batch = policy_batch(batch=4, seed=3)
     model = KStarDiffuser(config, statistics=_statistics(batch))
     loss_fn = KStarDiffuserLoss(model)

@@ -23,7 +23,9 @@ SWITCHES = [
 
 
 @pytest.mark.parametrize("robot", ["panda", "aloha"])
-@pytest.mark.parametrize("switches", SWITCHES, ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()) or "full")
+@pytest.mark.parametrize(
+    "switches", SWITCHES, ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()) or "full"
+)
 def test_losses_and_actions_have_the_right_shapes(robot, switches):
     config = KStarConfig.cpu(robot=robot, **switches)
     torch.manual_seed(0)
@@ -116,4 +118,9 @@ def test_config_validation():
     paper = KStarConfig.paper()
     assert (paper.vision.patch_size, paper.vision.hidden, paper.vision.layers) == (16, 64, 6)
     assert (paper.graph_layers, paper.graph_hidden, paper.film_layers) == (4, 128, 3)
-    assert (paper.lr, paper.weight_decay, paper.batch_size, paper.loss_lambda) == (2e-4, 1e-6, 64, 0.9)
+    assert (paper.lr, paper.weight_decay, paper.batch_size, paper.loss_lambda) == (
+        2e-4,
+        1e-6,
+        64,
+        0.9,
+    )

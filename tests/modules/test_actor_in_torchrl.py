@@ -1,0 +1,45 @@
+"""The actor inside TorchRL: an env rollout and a Collector, with the policy transforms."""
+
+from __future__ import annotations
+
+import torch
+from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from kstar_rl.envs import make_env
+from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser
+from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
+
+KEYS = [("observation", k) for k in ("joint_pos", "gripper", "tcp_pose", "object_state")]
+
+
+def make_policy_env():
+    env = make_env("lift_ball", max_episode_steps=3)
+    return TransformedEnv(
+        env, KeyframeHistory(2, frame_ranks_from_spec(env.observation_spec, KEYS))
+    )
+
+
+def test_rollout_and_collector():
+    torch.manual_seed(0)
+    actor = KStarActor(KStarDiffuser(KStarConfig.cpu()).eval())
+    env = make_policy_env()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(2, actor)
+    assert rollout["action"].shape == (2, 16)
+    assert rollout["predicted_joint_pos"].shape == (2, 2, 14)
+    assert rollout["next", "observation", "joint_pos"].shape == (2, 3, 14)
+    collector = Collector(
+        make_policy_env,
+        actor,
+        frames_per_batch=2,
+        total_frames=2,
+        auto_register_policy_transforms=False,
+    )
+    try:
+        batch = next(iter(collector))
+    finally:
+        collector.shutdown()
+    assert batch["action_chunk"].shape == (2, 2, 16)
+    assert "success" in batch["next"].keys()

@@ -1,0 +1,119 @@
+"""The policy-input transforms under TorchRL's transform contract: single env, parallel env,
+compose, replay buffer, no env, inverse."""
+
+from __future__ import annotations
+
+from functools import partial
+
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs import Compose, ParallelEnv, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
+from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.envs import make_env
+from kstar_rl.robots import Kinematics, RobotGraph, make_robot
+from kstar_rl.transforms import (
+    GRAPH_NODES_KEY,
+    KeyframeHistory,
+    MinMaxNormalize,
+    RobotGraphFeatures,
+    frame_ranks_from_spec,
+)
+
+KEYS = [("observation", k) for k in ("joint_pos", "gripper", "tcp_pose", "object_state")]
+
+
+def policy_env(history: int = 2, task: str = "lift_ball"):
+    env = make_env(task, max_episode_steps=4)
+    ranks = frame_ranks_from_spec(env.observation_spec, KEYS)
+    robot = make_robot("panda")
+    return TransformedEnv(
+        env, Compose(KeyframeHistory(history, ranks), RobotGraphFeatures(robot, history))
+    )
+
+
+def reachable_action(td: TensorDict) -> torch.Tensor:
+    """Each TCP 5 cm lower than now, same orientation, grippers open."""
+    pose = td["observation", "tcp_pose"][..., -1, :, :].clone()  # newest timestep
+    pose[..., 2] -= 0.05
+    return torch.cat([pose, torch.ones(*pose.shape[:-1], 1)], -1).flatten(-2)
+
+
+def test_single_env_history_and_graph_features():
+    env = policy_env(history=2)
+    check_env_specs(env, seed=0)
+    td = env.reset(seed=1)
+    joints = td["observation", "joint_pos"]
+    assert joints.shape == (3, 14) and torch.equal(joints[0], joints[2])  # padded at reset
+    assert td[GRAPH_NODES_KEY].shape == (42, 19)
+    assert td["observation", "tcp_pose"].shape == (3, 2, 7)
+    td["action"] = reachable_action(td)
+    out = env.step(td)["next"]
+    joints = out["observation", "joint_pos"]
+    assert torch.equal(joints[0], joints[1]) and not torch.allclose(joints[1], joints[2], atol=1e-3)
+    robot = make_robot("panda")
+    direct = RobotGraph(robot, 2).features_from_joint_angles(joints, Kinematics(robot))
+    torch.testing.assert_close(out[GRAPH_NODES_KEY], direct)
+
+
+def test_history_zero_keeps_a_time_dim():
+    env = policy_env(history=0)
+    td = env.reset(seed=0)
+    assert td["observation", "joint_pos"].shape == (1, 14)
+    assert td[GRAPH_NODES_KEY].shape == (14, 19)
+
+
+def test_parallel_env():
+    env = ParallelEnv(
+        2, partial(make_env, "lift_ball", max_episode_steps=4), mp_start_method="fork"
+    )
+    ranks = frame_ranks_from_spec(env.observation_spec[0], KEYS)
+    env = TransformedEnv(
+        env, Compose(KeyframeHistory(1, ranks), RobotGraphFeatures(make_robot("panda"), 1))
+    )
+    try:
+        check_env_specs(env, seed=0)
+        td = env.reset()
+        assert td["observation", "joint_pos"].shape == (2, 2, 14)
+        assert td[GRAPH_NODES_KEY].shape == (2, 28, 19)
+    finally:
+        env.close()
+
+
+def test_replay_buffer_and_no_env(tmp_path):
+    store = str(tmp_path / "lift_ball.zarr")
+    collect(store, CollectionConfig("lift_ball", 2))
+    storage = ZarrStorage(store, cache=True)
+    stats = storage.statistics()
+    normalize = MinMaxNormalize.from_statistics(stats, ["joint_pos", "tcp_pose"])
+    graph = RobotGraphFeatures(make_robot("panda"), history=2)
+    rb = keyframe_replay_buffer(storage, batch_size=8, transforms=[graph, normalize])
+    batch = rb.sample()
+    assert batch[GRAPH_NODES_KEY].shape == (8, 42, 19)
+    joints = batch["observation", "joint_pos"]
+    assert joints.min() >= -1 - 1e-5 and joints.max() <= 1 + 1e-5
+    # no env: the same transforms on a plain TensorDict; the inverse undoes the forward
+    raw = TensorDict({"observation": {"joint_pos": torch.tensor(stats["joint_pos"]["max"])}}, [])
+    normalised = normalize(raw.clone())
+    torch.testing.assert_close(normalised["observation", "joint_pos"], torch.ones(14))
+    inverse = MinMaxNormalize.from_statistics(stats, [], inverse_keys=["joint_pos"])
+    back = inverse.inv(TensorDict({"joint_pos": normalised["observation", "joint_pos"]}, []))
+    torch.testing.assert_close(back["joint_pos"], raw["observation", "joint_pos"])
+    nodes = graph(TensorDict({"observation": {"joint_pos": torch.zeros(5, 3, 14)}}, [5]))
+    assert nodes[GRAPH_NODES_KEY].shape == (5, 42, 19)
+
+
+def test_bad_inputs_are_named():
+    graph = RobotGraphFeatures(make_robot("panda"), history=2)
+    with pytest.raises(ValueError, match=r"must have shape \[\.\.\., 3, 14\]"):
+        graph(TensorDict({"observation": {"joint_pos": torch.zeros(2, 14)}}, []))
+    with pytest.raises(KeyError, match="no statistics"):
+        MinMaxNormalize.from_statistics(
+            {"joint_pos": {"min": np.zeros(2), "max": np.ones(2)}}, ["gripper"]
+        )
+    with pytest.raises(ValueError, match="history must be >= 0"):
+        KeyframeHistory(-1, {("observation", "joint_pos"): 1})
