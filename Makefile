@@ -43,6 +43,7 @@ bench: $(STAMP)
 	$(PY) bench/experts.py
 	$(PY) bench/keyframes.py
 	$(PY) bench/data.py
+	$(PY) bench/policy.py
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache .ruff_cache

@@ -59,25 +59,30 @@ class ChunkDenoiser(nn.Module):
         self.blocks = nn.ModuleList(_Block(hidden, condition) for _ in range(blocks))
         self.out = nn.Sequential(nn.LayerNorm(hidden), nn.Linear(hidden, chunk * action_dim))
 
-    def prepare(self, condition: torch.Tensor) -> list[torch.Tensor]:
-        """The condition's share of every block's FiLM projection (bias included)."""
-        return [
-            nn.functional.linear(
-                condition, b.film.project.weight[:, : self.condition_dim], b.film.project.bias
-            )
-            for b in self.blocks
-        ]
+    def prepare(self, condition: torch.Tensor, step_embeddings: torch.Tensor) -> list[torch.Tensor]:
+        """Every block's FiLM projection for one condition ``[B, C]`` at each of ``S`` steps
+        (``[S, step_dim]``): ``[S, B, 2 * hidden]`` per block, so that the denoising loop runs
+        only the MLP itself."""
+        prepared = []
+        for block in self.blocks:
+            weight, bias = block.film.project.weight, block.film.project.bias
+            base = nn.functional.linear(condition, weight[:, : self.condition_dim], bias)
+            step = nn.functional.linear(step_embeddings, weight[:, self.condition_dim :])
+            prepared.append(base.unsqueeze(0) + step.unsqueeze(1))
+        return prepared
 
-    def step_embeddings(self, steps: torch.Tensor) -> torch.Tensor:
-        return self.step(steps)
-
-    def denoise(self, noisy: torch.Tensor, step_embedding: torch.Tensor, prepared) -> torch.Tensor:
+    def denoise(self, noisy: torch.Tensor, k: int, prepared: list[torch.Tensor]) -> torch.Tensor:
+        """The noise prediction at the k-th prepared step."""
         x = self.inp(noisy.flatten(1))
-        for block, base in zip(self.blocks, prepared, strict=True):
-            weight = block.film.project.weight[:, self.condition_dim :]
-            gamma, beta = (base + nn.functional.linear(step_embedding, weight)).chunk(2, dim=-1)
+        for block, film in zip(self.blocks, prepared, strict=True):
+            gamma, beta = film[k].chunk(2, dim=-1)
             x = block(x, gamma, beta)
         return self.out(x).unflatten(-1, (self.chunk, self.action_dim))
 
     def forward(self, noisy: torch.Tensor, step: torch.Tensor, condition: torch.Tensor):
-        return self.denoise(noisy, self.step(step), self.prepare(condition))
+        c = torch.cat([condition, self.step(step)], -1)
+        x = self.inp(noisy.flatten(1))
+        for block in self.blocks:
+            gamma, beta = block.film.project(c).chunk(2, dim=-1)
+            x = block(x, gamma, beta)
+        return self.out(x).unflatten(-1, (self.chunk, self.action_dim))

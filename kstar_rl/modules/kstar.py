@@ -288,12 +288,11 @@ class KStarDiffuser(nn.Module):
         kind, steps = sampler or c.sampler, steps or c.inference_steps
         conditioning = self.condition(observation)
         features = conditioning.features
-        prepared = self.denoiser.prepare(features)
         timesteps = self.diffusion.timesteps(kind, steps).to(features.device)
-        embeddings = self.denoiser.step_embeddings(timesteps)  # one batched call for the chain
+        prepared = self.denoiser.prepare(features, self.denoiser.step(timesteps))
         batch = features.shape[0]
         chunk = self.diffusion.sample(
-            lambda x, k: self.denoiser.denoise(x, embeddings[k].expand(batch, -1), prepared),
+            lambda x, k: self.denoiser.denoise(x, k, prepared),
             (batch, c.chunk, self.codec.model_dim),
             kind,
             steps,
