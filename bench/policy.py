@@ -5,8 +5,8 @@
 On the same synthetic inputs (CPU preset, Panda, history 2, chunk 2): inference latency at
 batch 1 for 1, 10 and 100 sampling steps (DDIM), and one training step (forward, backward,
 AdamW) at batch 64, in low-dim and image mode (one 64 px RGB-D camera). Graph nodes come from
-the `RobotGraphFeatures` transform, as in an env (its own cost is printed below the table). TorchRL's
-`DiffusionActor` + `DiffusionBCLoss` at equal sizes (the same flattened low-dim input, the
+the `RobotGraphFeatures` transform, as in an env (its own cost is printed below the table).
+TorchRL's `DiffusionActor` + `DiffusionBCLoss` at equal sizes (the same flattened low-dim input, the
 same 2 x 20 action numbers, its default 256-wide MLP) is the reference.
 """
 
@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -24,12 +22,10 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import DiffusionActor
 from torchrl.objectives import DiffusionBCLoss
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "modules"))
-from policy_batches import policy_batch  # noqa: E402
-
-from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss  # noqa: E402
-from kstar_rl.robots import make_robot  # noqa: E402
-from kstar_rl.transforms import RobotGraphFeatures  # noqa: E402
+from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss
+from kstar_rl.modules.example_batch import policy_batch
+from kstar_rl.robots import make_robot
+from kstar_rl.transforms import RobotGraphFeatures
 
 STEPS = (1, 10, 100)
 
@@ -131,8 +127,10 @@ def main() -> None:
     graph = RobotGraphFeatures(make_robot("panda"), 2)
     one = policy_batch(batch=1).select("observation")
     ms = timed(lambda: graph(one.clone()), args.repeats)
-    print(f"\nRobotGraphFeatures transform (FK of 3 timesteps + node features), batch 1: {ms:.2f} ms"
-          " per env step, outside the actor's latency above")
+    print(
+        f"\nRobotGraphFeatures transform (FK of 3 timesteps + node features), batch 1: {ms:.2f} ms"
+        " per env step, outside the actor's latency above"
+    )
 
 
 if __name__ == "__main__":

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import torch
-from policy_batches import policy_batch
 
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
+from kstar_rl.modules.example_batch import policy_batch
 
 
 def _grad_norm(module: torch.nn.Module) -> float:

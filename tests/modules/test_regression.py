@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from policy_batches import policy_batch
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss
+from kstar_rl.modules.example_batch import policy_batch
 
 ARTIFACTS = Path(__file__).parent / "artifacts"
 

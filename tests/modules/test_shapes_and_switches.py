@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
-from policy_batches import policy_batch
 
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss, VisionConfig
+from kstar_rl.modules.example_batch import policy_batch
 
 SWITCHES = [
     dict(),

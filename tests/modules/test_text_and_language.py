@@ -6,10 +6,10 @@ import json
 
 import pytest
 import torch
-from policy_batches import policy_batch
 from transformers import CLIPTextConfig, CLIPTextModel
 
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss, TextEncoder
+from kstar_rl.modules.example_batch import policy_batch
 
 TEXT_DIM = 32
 

@@ -1,4 +1,4 @@
-"""Synthetic policy batches shaped like keyframe windows, for the module tests."""
+"""Synthetic training batches shaped like keyframe windows: for tests, benchmarks, smoke runs."""
 
 from __future__ import annotations
 
