@@ -4,11 +4,18 @@ from kstar_rl.envs.experts.aloha_handover_item_easy import AlohaHandoverItemExpe
 from kstar_rl.envs.experts.base import Episode, Expert, keyframe, rollout
 from kstar_rl.envs.experts.handover_item_easy import HandoverItemExpert
 from kstar_rl.envs.experts.lift_ball import LiftBallExpert
+from kstar_rl.envs.experts.pick_laptop import PickLaptopExpert
 from kstar_rl.envs.experts.push_box import PushBoxExpert
 
 EXPERTS: dict[str, type[Expert]] = {
     e.task_name: e
-    for e in (LiftBallExpert, PushBoxExpert, HandoverItemExpert, AlohaHandoverItemExpert)
+    for e in (
+        LiftBallExpert,
+        PushBoxExpert,
+        HandoverItemExpert,
+        PickLaptopExpert,
+        AlohaHandoverItemExpert,
+    )
 }
 
 
