@@ -1,6 +1,7 @@
 """Scripted experts, one per task, and the rollout that records demonstrations."""
 
 from kstar_rl.envs.experts.aloha_handover_item_easy import AlohaHandoverItemExpert
+from kstar_rl.envs.experts.aloha_lift_plate import AlohaLiftPlateExpert
 from kstar_rl.envs.experts.base import Episode, Expert, keyframe, rollout
 from kstar_rl.envs.experts.handover_item_easy import HandoverItemExpert
 from kstar_rl.envs.experts.lift_ball import LiftBallExpert
@@ -15,6 +16,7 @@ EXPERTS: dict[str, type[Expert]] = {
         HandoverItemExpert,
         PickLaptopExpert,
         AlohaHandoverItemExpert,
+        AlohaLiftPlateExpert,
     )
 }
 

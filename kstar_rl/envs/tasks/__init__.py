@@ -4,13 +4,22 @@ from __future__ import annotations
 
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks.aloha_handover_item_easy import AlohaHandoverItemEasy
+from kstar_rl.envs.tasks.aloha_lift_plate import AlohaLiftPlate
 from kstar_rl.envs.tasks.handover_item_easy import HandoverItemEasy
 from kstar_rl.envs.tasks.lift_ball import LiftBall
 from kstar_rl.envs.tasks.pick_laptop import PickLaptop
 from kstar_rl.envs.tasks.push_box import PushBox
 
 TASKS: dict[str, type[Task]] = {
-    t.name: t for t in (LiftBall, PushBox, HandoverItemEasy, PickLaptop, AlohaHandoverItemEasy)
+    t.name: t
+    for t in (
+        LiftBall,
+        PushBox,
+        HandoverItemEasy,
+        PickLaptop,
+        AlohaHandoverItemEasy,
+        AlohaLiftPlate,
+    )
 }
 
 
