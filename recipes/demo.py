@@ -1,10 +1,15 @@
-"""The furthest real stage of the pipeline so far: robots, graph, IK, a task and its expert.
+"""The main job on one task, end to end: collect demonstrations, train, evaluate.
 
-Run with ``make demo`` (or ``MUJOCO_GL=egl python recipes/demo.py``). Loads both bimanual
-robots, prints their joints and spatial-temporal graphs, solves a bimanual IK for the Panda pair
-and renders it to ``outputs/demo/panda.png``; then runs the scripted lift_ball expert through the
-keyframe controller for a few seeded episodes and saves the first one's start and end frames to
-``outputs/demo/lift_ball.png``.
+    make demo            # = python recipes/demo.py
+    python recipes/demo.py --demos 20 --steps 3000 --episodes 20 --out outputs/demo
+
+1. Collects ``--demos`` lift_ball demonstrations with the scripted expert into
+   ``<out>/demos/lift_ball.zarr`` (2 workers; kept and resumed on a rerun).
+2. Trains KStar Diffuser's CPU preset (`KStarConfig.cpu()`, low-dim observations) for
+   ``--steps`` steps from the replay buffer (``<out>/train``; rerunning resumes from latest.pt).
+3. Evaluates the EMA policy on ``--episodes`` seeded episodes disjoint from the demonstrations,
+   prints the success table, and writes the results JSON, a GIF of two rollouts and the loss
+   curve (PNG).
 """
 
 from __future__ import annotations
@@ -16,105 +21,87 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
 import numpy as np
-import torch
-from PIL import Image
 
-from kstar_rl.envs import BimanualEnv
-from kstar_rl.envs.experts import make_expert, rollout
-from kstar_rl.envs.experts.pictures import episode_picture
-from kstar_rl.geometry import matrix_to_quaternion
-from kstar_rl.robots import (
-    BimanualIK,
-    Kinematics,
-    MissingRobotAssetsError,
-    RobotGraph,
-    make_robot,
-)
-from kstar_rl.robots.preview import render_robot
+from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.evaluation import evaluate
+from kstar_rl.training import TrainSettings, load_policy, train
+
+TASK = "lift_ball"
 
 
-def describe(name: str) -> None:
-    robot = make_robot(name)
-    graph = RobotGraph(robot)
-    print(f"\n== {name}: {robot.n_joints} arm joints, description {robot.description_path.name}")
-    for arm in robot.arms.values():
-        lo, hi = robot.joint_limits[robot.arm_slice(arm.name)].T
-        base = np.round(arm.base_pose.position, 3).tolist()
-        print(f"  {arm.name:5s} base {base}, TCP {arm.tcp_frame}")
-        for joint, a, b in zip(arm.joint_names, lo, hi, strict=True):
-            print(f"    {joint:28s} [{a:+.3f}, {b:+.3f}] rad")
-        print(f"    grippers {arm.gripper_joint_names}")
-    print(f"  {graph}")
-    print(f"  edges per timestep: {graph.step_edges.tolist()}")
+def loss_plot(losses: list[tuple[int, float]], path: Path) -> None:
+    steps, values = np.array(losses).T
+    window = max(1, len(values) // 50)
+    smooth = np.convolve(values, np.ones(window) / window, mode="valid")
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(steps, values, alpha=0.3, label="loss")
+    ax.plot(steps[window - 1 :], smooth, label=f"mean of {window}")
+    ax.set(
+        xlabel="training step",
+        ylabel="loss_diffusion + loss_kinematic",
+        yscale="log",
+        title=f"KStar Diffuser (CPU preset), {TASK}",
+    )
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
-def solve_panda_ik():
-    """Reach 15 cm forward and 10 cm down from home with both TCPs, pointing straight down."""
-    robot = make_robot("panda")
-    fk = Kinematics(robot, torch.float64)
-    home = fk(torch.as_tensor(robot.home))
-    down = np.array([0.0, 1.0, 0.0, 0.0])  # TCP z axis along world -z
-    targets = {
-        arm: (home.tcp_positions[k].numpy() + [0.15, 0.0, -0.10], down)
-        for k, arm in enumerate(robot.arm_names)
-    }
-    ik = BimanualIK(robot)
-    start = time.perf_counter()
-    result = ik.solve(targets, robot.home)
-    elapsed = (time.perf_counter() - start) * 1e3
-    print(f"\n== bimanual IK on the Panda pair ({elapsed:.2f} ms)")
-    reached = fk(torch.as_tensor(result.joints))
-    for k, arm in enumerate(robot.arm_names):
-        quat = np.round(matrix_to_quaternion(reached.tcp_rotations[k].numpy()), 3).tolist()
-        where = np.round(reached.tcp_positions[k].numpy(), 3).tolist()
-        print(
-            f"  {arm:5s} success={bool(result.success[k])} "
-            f"position error {result.position_error[k] * 1e3:.3f} mm, "
-            f"orientation error {result.orientation_error[k]:.2e} rad, "
-            f"iterations {result.iterations[k]}; TCP at "
-            f"{where} quat {quat}"
-        )
-    return robot, result.joints
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--demos", type=int, default=20)
+    parser.add_argument("--steps", type=int, default=3000)
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path("outputs/demo"))
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    args = parser.parse_args(argv)
+    started = time.perf_counter()
 
+    store = args.out / "demos" / f"{TASK}.zarr"
+    store.parent.mkdir(parents=True, exist_ok=True)
+    collected = collect(str(store), CollectionConfig(TASK, args.demos, workers=args.workers))
+    print(
+        f"[1/3] {collected.committed} {TASK} demonstrations in {store} "
+        f"({collected.added} new, {len(collected.failed)} failed, {collected.seconds:.0f} s)"
+    )
 
-def run_expert(task: str, episodes: int, out: Path) -> None:
-    """A few seeded expert episodes through the keyframe controller, and a picture."""
-    env = BimanualEnv(task)
-    expert = make_expert(env)
-    print(f"\n== {task}: {env.task.instruction!r}, scripted expert, {episodes} seeded episodes")
-    wins = 0
-    for seed in range(episodes):
-        start = time.perf_counter()
-        episode = rollout(env, expert, seed)
-        wins += episode.success
-        print(
-            f"  seed {seed}: success={episode.success} after {episode.keyframe_steps} keyframes, "
-            f"{env.data.time:.1f} s simulated in {time.perf_counter() - start:.2f} s"
-        )
-    env.close()
-    print(f"  success {wins}/{episodes}")
-    path = out / f"{task}.png"
-    Image.fromarray(episode_picture(task, seed=0)[0]).save(path)
-    print(f"  start (top) and end (bottom) frames: {path.resolve()}")
+    settings = TrainSettings(
+        store=str(store),
+        out_dir=str(args.out / "train"),
+        steps=args.steps,
+        warmup_steps=min(500, args.steps // 10),
+        checkpoint_every=500,
+        resume="latest",
+        progress=not args.quiet,
+    )
+    result = train(settings)
+    plot = args.out / "loss.png"
+    loss_plot(result["losses"], plot)
+    print(
+        f"[2/3] trained {args.steps} steps ({result['seconds']:.0f} s this run): "
+        f"{result['checkpoint']}"
+    )
 
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--out", type=Path, default=Path("outputs/demo"), help="output folder")
-    parser.add_argument("--episodes", type=int, default=5, help="expert episodes to run")
-    args = parser.parse_args()
-    for name in ("panda", "aloha"):
-        try:
-            describe(name)
-        except MissingRobotAssetsError as err:
-            print(f"\n== {name}: skipped ({err})")
-    robot, joints = solve_panda_ik()
-    args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "panda.png"
-    Image.fromarray(render_robot(robot, joints)).save(path)
-    print(f"\nPicture of the bimanual Panda at the IK solution: {path.resolve()}")
-    run_expert("lift_ball", args.episodes, args.out)
+    report = evaluate(
+        load_policy(result["checkpoint"]),
+        TASK,
+        args.episodes,
+        video_episodes=2,
+        out_dir=args.out / "evaluate",
+    )
+    print(f"[3/3] evaluated {args.episodes} episodes in {report.seconds:.0f} s\n")
+    print(report.table())
+    print(f"\nresults: {args.out / 'evaluate' / f'{TASK}_evaluation.json'}")
+    print(f"video:   {report.video}")
+    print(f"plot:    {plot}")
+    print(f"total:   {time.perf_counter() - started:.0f} s")
 
 
 if __name__ == "__main__":

@@ -7,11 +7,11 @@ from PIL import Image
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_demo_runs_and_writes_a_picture(tmp_path):
+def test_tour_runs_and_writes_a_picture(tmp_path):
     out = subprocess.run(
         [
             sys.executable,
-            str(ROOT / "recipes" / "demo.py"),
+            str(ROOT / "recipes" / "tour.py"),
             "--out",
             str(tmp_path),
             "--episodes",

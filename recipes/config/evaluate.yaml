@@ -1,0 +1,16 @@
+# recipes/evaluate.py — a checkpoint on seeded episodes disjoint from the demonstrations
+checkpoint: ???
+task: null            # default: the task of the checkpoint's training store
+episodes: 20
+first_seed: 100000
+steps: null           # sampling steps (default: the model's config)
+video_episodes: 2
+ema: true
+out_dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+
+hydra:
+  run:
+    dir: ${out_dir}
+  output_subdir: hydra
+  job:
+    chdir: false

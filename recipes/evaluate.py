@@ -1,0 +1,35 @@
+"""Evaluate a checkpoint on seeded episodes (seeds disjoint from the demonstrations).
+
+    python recipes/evaluate.py checkpoint=outputs/train/run1/final.pt episodes=100
+
+Prints the success table (rate with its 95% Wilson interval, IK-failure and self-collision
+rates, mean keyframe steps); writes <task>_evaluation.json and a GIF of the first rollouts.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import hydra
+from omegaconf import DictConfig
+
+from kstar_rl.data import ZarrStorage
+from kstar_rl.evaluation import evaluate
+from kstar_rl.training import load_checkpoint, load_policy
+
+
+@hydra.main(config_path="config", config_name="evaluate", version_base=None)
+def main(cfg: DictConfig) -> None:
+    task = cfg.task or ZarrStorage(load_checkpoint(cfg.checkpoint)["store"]).attributes["task"]
+    model = load_policy(cfg.checkpoint, use_ema=cfg.ema)
+    report = evaluate(
+        model, task, cfg.episodes, cfg.first_seed, cfg.steps, cfg.video_episodes, cfg.out_dir
+    )
+    print(report.table())
+    print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,33 @@
+"""Offline training of KStar Diffuser (or DP-EE) from a demonstration store.
+
+    python recipes/train.py store=data/demos/lift_ball.zarr steps=20000
+    python recipes/train.py store=... +model.use_graph=false +model.use_kinematics=false  # DP-EE
+    python recipes/train.py out_dir=outputs/train/run1 resume=latest   # continue a run exactly
+
+Settings: recipes/config/train.yaml (hydra). Writes out_dir/latest.pt (every checkpoint_every
+steps), out_dir/final.pt, out_dir/config.json and TorchRL logger files under out_dir/logs.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from kstar_rl.training import TrainSettings, train
+
+
+@hydra.main(config_path="config", config_name="train", version_base=None)
+def main(cfg: DictConfig) -> None:
+    settings = TrainSettings(**OmegaConf.to_container(cfg, resolve=True))
+    result = train(settings)
+    step, loss = result["losses"][-1]
+    print(f"trained {step} steps in {result['seconds']:.0f} s; last loss {loss:.4f}")
+    print(f"checkpoint: {result['checkpoint']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,161 @@
+"""Training and evaluation at tiny scale, through the entry points users call."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.evaluation import evaluate, wilson_interval
+from kstar_rl.training import TrainSettings, load_checkpoint, load_policy, train
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = {
+    "denoiser_hidden": 64,
+    "state_hidden": 64,
+    "fusion_hidden": 64,
+    "graph_hidden": 16,
+    "joint_head_hidden": 64,
+}
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    path = str(tmp_path_factory.mktemp("demos") / "lift_ball.zarr")
+    collect(path, CollectionConfig("lift_ball", 2))
+    return path
+
+
+def settings(store, out, steps, **kw):
+    return TrainSettings(
+        store=store,
+        out_dir=str(out),
+        steps=steps,
+        batch_size=8,
+        warmup_steps=2,
+        log_every=2,
+        checkpoint_every=3,
+        progress=False,
+        model=dict(TINY),
+        **kw,
+    )
+
+
+def test_resume_continues_the_same_loss_curve(store, tmp_path):
+    straight = train(settings(store, tmp_path / "a", 8))
+    first = train(settings(store, tmp_path / "b", 5))
+    assert len(first["losses"]) == 5
+    resumed = train(settings(store, tmp_path / "b", 8, resume="latest"))
+    assert resumed["losses"] == straight["losses"]  # bit for bit, on CPU
+    a, b = load_checkpoint(straight["checkpoint"]), load_checkpoint(resumed["checkpoint"])
+    for key, value in a["model"].items():
+        torch.testing.assert_close(b["model"][key], value, rtol=0, atol=0, msg=key)
+    assert straight["losses"][-1][1] < straight["losses"][0][1] * 1.5  # finite, not diverging
+    csv = list((tmp_path / "a" / "logs").rglob("loss_diffusion.csv"))
+    assert csv and len(csv[0].read_text().splitlines()) >= 3
+
+
+def test_checkpoint_is_weights_only_and_evaluation_reports(store, tmp_path):
+    result = train(settings(store, tmp_path / "t", 3))
+    state = torch.load(result["checkpoint"], weights_only=True)  # no pickle needed
+    assert state["step"] == 3 and json.loads(state["config"])["robot"] == "panda"
+    report = evaluate(
+        load_policy(result["checkpoint"]),
+        "lift_ball",
+        episodes=2,
+        video_episodes=1,
+        out_dir=tmp_path / "eval",
+    )
+    summary = report.summary()
+    assert summary["episodes"] == 2 and 0 <= summary["success_rate"] <= 1
+    assert summary["errors"] == 0 and summary["mean_keyframe_steps"] >= 1
+    assert Path(report.video).exists()
+    saved = json.loads((tmp_path / "eval" / "lift_ball_evaluation.json").read_text())
+    assert [e["seed"] for e in saved["episodes"]] == [100_000, 100_001]
+    assert "| lift_ball | 2 |" in report.table()
+
+
+def test_an_episode_that_raises_is_a_recorded_failure(store, tmp_path):
+    model = load_policy(train(settings(store, tmp_path / "t", 1))["checkpoint"])
+    calls = {"n": 0}
+    original = model.sample
+
+    def flaky(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise RuntimeError("simulated failure")
+        return original(*args, **kwargs)
+
+    model.sample = flaky
+    report = evaluate(model, "lift_ball", episodes=2, video_episodes=0)
+    assert [bool(e.error) for e in report.episodes] == [True, False]
+    assert "simulated failure" in report.episodes[0].error and not report.episodes[0].success
+
+
+def test_wilson_interval():
+    low, high = wilson_interval(8, 10)
+    assert 0.49 < low < 0.5 and 0.94 < high < 0.95
+    assert wilson_interval(0, 0) == (0.0, 1.0)
+
+
+def test_recipe_entry_points(store, tmp_path):
+    out = tmp_path / "run"
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        f"store={store}",
+        f"out_dir={out}",
+        "steps=2",
+        "batch_size=4",
+        "warmup_steps=1",
+        "progress=false",
+        "+model.denoiser_hidden=32",
+        "+model.use_graph=false",
+    ]
+    printed = subprocess.run(
+        command, capture_output=True, text=True, check=True, timeout=300
+    ).stdout
+    assert "checkpoint:" in printed and (out / "final.pt").exists()
+    assert json.loads((out / "config.json").read_text())["model"]["use_graph"] is False
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "evaluate.py"),
+        f"checkpoint={out / 'final.pt'}",
+        "episodes=1",
+        "video_episodes=0",
+        f"out_dir={tmp_path / 'eval'}",
+    ]
+    printed = subprocess.run(
+        command, capture_output=True, text=True, check=True, timeout=300
+    ).stdout
+    assert "| lift_ball | 1 |" in printed
+
+
+def test_demo_job_at_tiny_scale(tmp_path):
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "demo.py"),
+        "--demos",
+        "2",
+        "--steps",
+        "3",
+        "--episodes",
+        "1",
+        "--workers",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--quiet",
+    ]
+    printed = subprocess.run(
+        command, capture_output=True, text=True, check=True, timeout=600
+    ).stdout
+    assert "| lift_ball | 1 |" in printed
+    assert (tmp_path / "loss.png").exists() and (
+        tmp_path / "evaluate" / "lift_ball_rollouts.gif"
+    ).exists()
