@@ -44,6 +44,7 @@ class TrainSettings:
     checkpoint_every: int = 500
     logger: str = "csv"  # csv, tensorboard, wandb (when installed), or "" for none
     resume: str | None = None  # a checkpoint path, or "latest" in out_dir
+    stop_after: int | None = None  # end this run after so many steps (time-boxed jobs)
     progress: bool = True
     model: dict[str, Any] = field(default_factory=dict)  # KStarConfig.cpu(**model)
 
@@ -175,9 +176,14 @@ def train(settings: TrainSettings) -> dict:
         return path
 
     started = time.perf_counter()
+    last = (
+        settings.steps
+        if settings.stop_after is None
+        else min(settings.steps, step + settings.stop_after)
+    )
     bar = tqdm(total=settings.steps, initial=step, disable=not settings.progress, unit="step")
     model.train()
-    while step < settings.steps:
+    while step < last:
         batch = rb.sample()
         losses = loss_fn(batch)
         total = losses["loss_diffusion"] + losses["loss_kinematic"]
@@ -202,6 +208,12 @@ def train(settings: TrainSettings) -> dict:
             checkpoint("latest.pt")
     bar.close()
     checkpoint("latest.pt")
+    if step < settings.steps:  # stopped early: resume with resume="latest"
+        return {
+            "checkpoint": str(out / "latest.pt"),
+            "losses": history,
+            "seconds": time.perf_counter() - started,
+        }
     final = checkpoint("final.pt")
     (out / "config.json").write_text(
         json.dumps(

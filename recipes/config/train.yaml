@@ -14,6 +14,7 @@ log_every: 50
 checkpoint_every: 1000
 logger: csv
 resume: null          # a checkpoint path, or "latest" (out_dir/latest.pt)
+stop_after: null      # end this run after so many steps; resume=latest goes on
 progress: true
 model: {}             # KStarConfig.cpu() overrides, e.g. +model.use_graph=false +model.history=0
 

@@ -48,7 +48,7 @@ def settings(store, out, steps, **kw):
 
 def test_resume_continues_the_same_loss_curve(store, tmp_path):
     straight = train(settings(store, tmp_path / "a", 8))
-    first = train(settings(store, tmp_path / "b", 5))
+    first = train(settings(store, tmp_path / "b", 8, stop_after=5))  # as if killed at step 5
     assert len(first["losses"]) == 5
     resumed = train(settings(store, tmp_path / "b", 8, resume="latest"))
     assert resumed["losses"] == straight["losses"]  # bit for bit, on CPU
