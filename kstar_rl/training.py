@@ -24,6 +24,7 @@ from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
+from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, VisionConfig, make_ema
 
 CHECKPOINT_FORMAT = 1
@@ -42,6 +43,8 @@ class TrainSettings:
     seed: int = 0
     log_every: int = 50
     checkpoint_every: int = 500
+    eval_every: int = 0  # evaluate the EMA policy every so many steps (0: never)
+    eval_episodes: int = 10
     logger: str = "csv"  # csv, tensorboard, wandb (when installed), or "" for none
     resume: str | None = None  # a checkpoint path, or "latest" in out_dir
     stop_after: int | None = None  # end this run after so many steps (time-boxed jobs)
@@ -117,7 +120,8 @@ def _ema_weights(ema) -> dict:
 
 
 def train(settings: TrainSettings) -> dict:
-    """Train; returns {"checkpoint": path, "losses": [(step, loss)], "seconds": s}."""
+    """Train; returns {"checkpoint": path, "losses": [(step, loss)], "evaluations":
+    [(step, success rate)], "seconds": s}."""
     out = Path(settings.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     storage = ZarrStorage(settings.store, cache=True)
@@ -134,7 +138,7 @@ def train(settings: TrainSettings) -> dict:
     rb = keyframe_replay_buffer(
         storage, batch_size=settings.batch_size, history=config.history, chunk=config.chunk
     )
-    step, history = 0, []
+    step, history, evaluations = 0, [], []
     resume = settings.resume
     if resume == "latest":
         resume = str(out / "latest.pt") if (out / "latest.pt").exists() else None
@@ -147,6 +151,7 @@ def train(settings: TrainSettings) -> dict:
         schedule.load_state_dict(state["schedule"])
         step = int(state["step"])
         history = [tuple(x) for x in json.loads(state["losses"])]
+        evaluations = [tuple(x) for x in json.loads(state["evaluations"])]
         torch.set_rng_state(state["rng"])
     logger = (
         get_logger(settings.logger, logger_name=str(out / "logs"), experiment_name="train")
@@ -170,6 +175,7 @@ def train(settings: TrainSettings) -> dict:
                 "schedule": schedule.state_dict(),
                 "step": step,
                 "losses": json.dumps(history),
+                "evaluations": json.dumps(evaluations),
                 "rng": torch.get_rng_state(),
             },
         )
@@ -204,6 +210,19 @@ def train(settings: TrainSettings) -> dict:
                 for key in ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse"):
                     logger.log_scalar(key, losses[key].item(), step=step)
                 logger.log_scalar("lr", schedule.get_last_lr()[0], step=step)
+        if settings.eval_every and step % settings.eval_every == 0:
+            # the EMA copy, sampled with seeded noise: the training RNG stream is untouched
+            report = evaluate(
+                ema.module, storage.attributes["task"], settings.eval_episodes, video_episodes=0
+            )
+            evaluations.append((step, report.success_rate))
+            ema.module.train()
+            bar.write(
+                f"step {step}: success {report.success_rate:.0%} over "
+                f"{settings.eval_episodes} episodes"
+            )
+            if logger is not None:
+                logger.log_scalar("eval_success_rate", report.success_rate, step=step)
         if step % settings.checkpoint_every == 0:
             checkpoint("latest.pt")
     bar.close()
@@ -220,4 +239,9 @@ def train(settings: TrainSettings) -> dict:
             {"settings": dataclasses.asdict(settings), "model": config_to_dict(config)}, indent=1
         )
     )
-    return {"checkpoint": str(final), "losses": history, "seconds": time.perf_counter() - started}
+    return {
+        "checkpoint": str(final),
+        "losses": history,
+        "evaluations": evaluations,
+        "seconds": time.perf_counter() - started,
+    }

@@ -12,6 +12,8 @@ ema_decay: 0.999
 seed: 0
 log_every: 50
 checkpoint_every: 1000
+eval_every: 0         # evaluate the EMA policy every so many steps (0: never)
+eval_episodes: 10
 logger: csv
 resume: null          # a checkpoint path, or "latest" (out_dir/latest.pt)
 stop_after: null      # end this run after so many steps; resume=latest goes on

@@ -47,11 +47,14 @@ def settings(store, out, steps, **kw):
 
 
 def test_resume_continues_the_same_loss_curve(store, tmp_path):
-    straight = train(settings(store, tmp_path / "a", 8))
-    first = train(settings(store, tmp_path / "b", 8, stop_after=5))  # as if killed at step 5
-    assert len(first["losses"]) == 5
-    resumed = train(settings(store, tmp_path / "b", 8, resume="latest"))
-    assert resumed["losses"] == straight["losses"]  # bit for bit, on CPU
+    straight = train(settings(store, tmp_path / "a", 8, eval_every=4, eval_episodes=1))
+    first = train(settings(store, tmp_path / "b", 8, stop_after=5, eval_every=4, eval_episodes=1))
+    assert len(first["losses"]) == 5  # as if killed at step 5
+    resumed = train(
+        settings(store, tmp_path / "b", 8, resume="latest", eval_every=4, eval_episodes=1)
+    )
+    assert resumed["losses"] == straight["losses"]  # bit for bit, on CPU, evaluations between
+    assert [s for s, _ in resumed["evaluations"]] == [4, 8]
     a, b = load_checkpoint(straight["checkpoint"]), load_checkpoint(resumed["checkpoint"])
     for key, value in a["model"].items():
         torch.testing.assert_close(b["model"][key], value, rtol=0, atol=0, msg=key)
