@@ -162,3 +162,35 @@ def test_demo_job_at_tiny_scale(tmp_path):
     assert (tmp_path / "loss.png").exists() and (
         tmp_path / "evaluate" / "lift_ball_rollouts.gif"
     ).exists()
+
+
+def test_reproduce_at_tiny_scale(tmp_path):
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "reproduce.py"),
+        "suite=main",
+        "tasks=[lift_ball]",
+        "seeds=[0]",
+        "demos=2",
+        "steps=4",
+        "batch_size=4",
+        "episodes=1",
+        "eval_every=2",
+        "eval_episodes=1",
+        "workers=1",
+        f"data_dir={tmp_path / 'data'}",
+        f"out_dir={tmp_path / 'out'}",
+    ]
+    printed = subprocess.run(
+        command, capture_output=True, text=True, check=True, timeout=600
+    ).stdout
+    assert "main       kstar" in printed and "main       dp_ee" in printed
+    table = (tmp_path / "out" / "results.md").read_text()
+    assert "| kstar |" in table and "| dp_ee |" in table and "lift_ball 98.7" in table
+    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert {r["variant"] for r in results} == {"kstar", "dp_ee"}
+    assert [s for s, _ in results[0]["evaluations"]] == [4]
+    assert (tmp_path / "out" / "main_bars.png").exists()
+    assert (tmp_path / "out" / "main_curves.png").exists()
+    rerun = subprocess.run(command, capture_output=True, text=True, check=True, timeout=600).stdout
+    assert rerun.count("seed 0") == 2  # finished cells are read back, not retrained

@@ -1,0 +1,21 @@
+# recipes/reproduce.py — the paper's experiments at CPU scale (see the recipe's docstring)
+suite: main            # main, demos, chunk, history, lambda, components, all
+tasks: [lift_ball, push_box, handover_item_easy, pick_laptop]
+seeds: [0, 1, 2]
+demos: 100
+steps: 3000
+batch_size: 64
+episodes: 20
+eval_every: 1000       # success vs training step (the supplement's Figure C)
+eval_episodes: 10
+workers: 2
+progress: false
+data_dir: data/demos
+out_dir: outputs/reproduce
+
+hydra:
+  run:
+    dir: ${out_dir}
+  output_subdir: hydra
+  job:
+    chdir: false

@@ -1,0 +1,239 @@
+"""The paper's experiments at CPU scale: train and evaluate every cell, then tabulate and plot.
+
+    python recipes/reproduce.py                                   # suite=main: KStar vs DP-EE
+    python recipes/reproduce.py suite=history tasks=[lift_ball] seeds=[0,1,2]
+    python recipes/reproduce.py suite=all steps=20000 episodes=100
+
+Suites (recipes/config/reproduce.yaml): ``main`` (KStar vs DP-EE per task), ``demos``
+(20/50/100), ``chunk`` (1/2/5), ``history`` (0/1/2), ``lambda`` (0.1/0.5/0.9), ``components``
+(full / without kinematics / without graph and kinematics), ``all``. Each cell x seed trains
+with `kstar_rl.training.train` (periodic evaluation on, for the success-vs-step curve) and is
+evaluated on ``episodes`` seeded episodes. Finished cells are kept: a rerun resumes where it
+stopped. Writes ``<out>/results.json``, ``<out>/results.md`` (our table beside the paper's
+numbers, method.md §6) and PNG plots.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import hydra
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from omegaconf import DictConfig
+
+from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.evaluation import evaluate
+from kstar_rl.training import TrainSettings, load_policy, train
+
+# method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
+# the ablations, per task for the main table)
+PAPER_MAIN = {
+    "kstar": {
+        "push_box": 83.0,
+        "lift_ball": 98.7,
+        "handover_item_easy": 27.0,
+        "pick_laptop": 43.7,
+        "sweep_dustpan": 89.0,
+    },
+    "dp_ee": {
+        "push_box": 61.0,
+        "lift_ball": 59.7,
+        "handover_item_easy": 2.0,
+        "pick_laptop": 10.3,
+        "sweep_dustpan": 69.7,
+    },
+}
+PAPER_ABLATIONS = {
+    "demos": {"20": 58.0, "50": 62.5, "100": 68.2},
+    "chunk": {"1": 48.5, "2": 68.2, "5": 58.9},
+    "history": {"0": 39.1, "1": 51.1, "2": 68.2},
+    "lambda": {"0.1": 61.1, "0.5": 63.1, "0.9": 68.2},
+    "components": {"full": 23.4, "no kinematics": 16.8, "no graph, no kinematics": 14.8},
+}
+SUITES = {
+    "main": [("kstar", {}), ("dp_ee", {"use_graph": False, "use_kinematics": False})],
+    "demos": [(str(n), {"demos": n}) for n in (20, 50, 100)],
+    "chunk": [(str(m), {"chunk": m}) for m in (1, 2, 5)],
+    "history": [(str(n), {"history": n}) for n in (0, 1, 2)],
+    "lambda": [(str(v), {"loss_lambda": v}) for v in (0.1, 0.5, 0.9)],
+    "components": [
+        ("full", {}),
+        ("no kinematics", {"use_kinematics": False}),
+        ("no graph, no kinematics", {"use_graph": False, "use_kinematics": False}),
+    ],
+}
+
+
+def cells(cfg: DictConfig) -> list[tuple[str, str, str, dict]]:
+    """(suite, variant, task, overrides) for the requested suite(s) and tasks."""
+    names = list(SUITES) if cfg.suite == "all" else [cfg.suite]
+    unknown = [n for n in names if n not in SUITES]
+    if unknown:
+        raise ValueError(f"unknown suite {unknown}; expected one of {[*SUITES, 'all']}")
+    return [(s, v, t, o) for s in names for v, o in SUITES[s] for t in cfg.tasks]
+
+
+def run_cell(
+    cfg: DictConfig, suite: str, variant: str, task: str, overrides: dict, seed: int, out: Path
+) -> dict:
+    overrides = dict(overrides)
+    demos = int(overrides.pop("demos", cfg.demos))
+    folder = out / suite / variant.replace(" ", "_").replace(",", "") / task / f"seed{seed}"
+    result_file = folder / "result.json"
+    if result_file.exists():
+        return json.loads(result_file.read_text())
+    store = Path(cfg.data_dir) / f"{task}_{demos}.zarr"
+    store.parent.mkdir(parents=True, exist_ok=True)
+    collect(str(store), CollectionConfig(task, demos, workers=cfg.workers))
+    settings = TrainSettings(
+        store=str(store),
+        out_dir=str(folder),
+        steps=cfg.steps,
+        batch_size=cfg.batch_size,
+        warmup_steps=min(500, cfg.steps // 10),
+        seed=seed,
+        resume="latest",
+        progress=cfg.progress,
+        eval_every=cfg.eval_every,
+        eval_episodes=cfg.eval_episodes,
+        model=dict(overrides),
+    )
+    trained = train(settings)
+    report = evaluate(
+        load_policy(trained["checkpoint"]), task, cfg.episodes, video_episodes=0, out_dir=folder
+    )
+    result = {
+        **report.summary(),
+        "suite": suite,
+        "variant": variant,
+        "seed": seed,
+        "demos": demos,
+        "steps": cfg.steps,
+        "evaluations": trained["evaluations"],
+    }
+    result_file.write_text(json.dumps(result, indent=1))
+    return result
+
+
+def aggregate(results: list[dict]) -> dict:
+    """(suite, variant, task) -> mean and std of success over seeds."""
+    table: dict = {}
+    for r in results:
+        table.setdefault((r["suite"], r["variant"], r["task"]), []).append(r["success_rate"])
+    return {k: (100 * float(np.mean(v)), 100 * float(np.std(v)), len(v)) for k, v in table.items()}
+
+
+def markdown(summary: dict, cfg: DictConfig, command_line: list[str]) -> str:
+    lines = [
+        "# Reproduction at CPU scale",
+        "",
+        f"`python recipes/reproduce.py {' '.join(command_line)}`: {cfg.steps} training steps, "
+        f"{cfg.demos} demos (unless the suite varies them), {cfg.episodes} evaluation episodes "
+        "per seed. Success %, mean ± std over seeds (n = seeds); paper: RLBench2 (method.md §6).",
+        "",
+    ]
+    for suite in dict.fromkeys(k[0] for k in summary):
+        variants = list(dict.fromkeys(k[1] for k in summary if k[0] == suite))
+        tasks = list(dict.fromkeys(k[2] for k in summary if k[0] == suite))
+        lines += [
+            f"## {suite}",
+            "",
+            "| variant | " + " | ".join(tasks) + " | mean | paper |",
+            "|---|" + "---|" * (len(tasks) + 2),
+        ]
+        for variant in variants:
+            row, means = [], []
+            for task in tasks:
+                mean, std, n = summary.get((suite, variant, task), (None, None, 0))
+                row.append("not run" if n == 0 else f"{mean:.1f} ± {std:.1f} (n={n})")
+                if n:
+                    means.append(mean)
+            paper = PAPER_MAIN.get(variant, {}) if suite == "main" else {}
+            if suite == "main":
+                paper_text = ", ".join(f"{t} {paper[t]}" for t in tasks if t in paper) or "–"
+            else:
+                paper_text = str(PAPER_ABLATIONS.get(suite, {}).get(variant, "–"))
+            mean_text = f"{np.mean(means):.1f}" if means else "not run"
+            lines.append(f"| {variant} | " + " | ".join(row) + f" | {mean_text} | {paper_text} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def plots(results: list[dict], summary: dict, out: Path) -> list[Path]:
+    paths = []
+    for suite in dict.fromkeys(k[0] for k in summary):
+        keys = [k for k in summary if k[0] == suite]
+        tasks = list(dict.fromkeys(k[2] for k in keys))
+        variants = list(dict.fromkeys(k[1] for k in keys))
+        fig, ax = plt.subplots(figsize=(1.8 + 1.4 * len(tasks), 3.5))
+        width = 0.8 / len(variants)
+        for i, variant in enumerate(variants):
+            values = [summary.get((suite, variant, t), (0, 0, 0)) for t in tasks]
+            ax.bar(
+                np.arange(len(tasks)) + i * width,
+                [v[0] for v in values],
+                width,
+                yerr=[v[1] for v in values],
+                label=variant,
+            )
+        ax.set(
+            xticks=np.arange(len(tasks)) + 0.4 - width / 2,
+            xticklabels=tasks,
+            ylabel="success %",
+            ylim=(0, 105),
+            title=f"{suite}",
+        )
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = out / f"{suite}_bars.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+        fig, ax = plt.subplots(figsize=(5, 3.5))  # success vs training step (Figure C)
+        for r in (r for r in results if r["suite"] == suite and r["evaluations"]):
+            steps, rates = np.array(r["evaluations"]).T
+            ax.plot(
+                steps, 100 * rates, marker=".", label=f"{r['variant']} {r['task']} s{r['seed']}"
+            )
+        ax.set(xlabel="training step", ylabel="success %", ylim=(0, 105), title=suite)
+        ax.legend(fontsize=6)
+        fig.tight_layout()
+        path = out / f"{suite}_curves.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+@hydra.main(config_path="config", config_name="reproduce", version_base=None)
+def main(cfg: DictConfig) -> None:
+    out = Path(cfg.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    command_line = list(hydra.core.hydra_config.HydraConfig.get().overrides.task)
+    results = []
+    for suite, variant, task, overrides in cells(cfg):
+        for seed in cfg.seeds:
+            result = run_cell(cfg, suite, variant, task, overrides, seed, out)
+            results.append(result)
+            print(
+                f"{suite:10s} {variant:24s} {task:20s} seed {seed}: "
+                f"{result['success_rate']:.0%} ({result['episodes']} episodes)"
+            )
+    summary = aggregate(results)
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    (out / "results.md").write_text(markdown(summary, cfg, command_line))
+    for path in plots(results, summary, out):
+        print(f"plot: {path}")
+    print(f"table: {out / 'results.md'}")
+
+
+if __name__ == "__main__":
+    main()
