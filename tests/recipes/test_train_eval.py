@@ -175,7 +175,7 @@ def test_reproduce_at_tiny_scale(tmp_path):
         "steps=4",
         "batch_size=4",
         "episodes=1",
-        "eval_every=2",
+        "eval_every=4",
         "eval_episodes=1",
         "workers=1",
         f"data_dir={tmp_path / 'data'}",
