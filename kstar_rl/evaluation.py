@@ -22,12 +22,12 @@ from PIL import Image
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from kstar_rl.data.windows import OBSERVATION_KEYS
 from kstar_rl.envs import make_env
 from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
 
 EVAL_SEED_OFFSET = 100_000
-OBSERVATION_KEYS = ("joint_pos", "joint_vel", "gripper", "tcp_pose", "object_state")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:

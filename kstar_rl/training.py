@@ -24,6 +24,7 @@ from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
+from kstar_rl.data.statistics import as_tensors
 from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, VisionConfig, make_ema
 
@@ -74,16 +75,8 @@ def config_from_dict(values: dict) -> KStarConfig:
     return KStarConfig(vision=VisionConfig(**vision), **values)
 
 
-def build_model(config: KStarConfig, statistics: dict) -> KStarDiffuser:
-    return KStarDiffuser(config, statistics=statistics)
-
-
 def statistics_to_lists(statistics: dict) -> dict:
     return {k: {n: v.tolist() for n, v in s.items()} for k, s in statistics.items()}
-
-
-def statistics_from_lists(values: dict) -> dict:
-    return {k: {n: torch.tensor(v) for n, v in s.items()} for k, s in values.items()}
 
 
 def save_checkpoint(path: Path, state: dict) -> None:
@@ -107,7 +100,7 @@ def load_policy(path: str | Path, use_ema: bool = True) -> KStarDiffuser:
     """The (EMA) model of a checkpoint, ready for `KStarActor`."""
     state = load_checkpoint(path)
     config = config_from_dict(json.loads(state["config"]))
-    model = build_model(config, statistics_from_lists(json.loads(state["statistics"])))
+    model = KStarDiffuser(config, statistics=as_tensors(json.loads(state["statistics"])))
     weights = state["ema"] if use_ema else state["model"]
     model.load_state_dict(weights)
     return model.eval()
@@ -128,7 +121,7 @@ def train(settings: TrainSettings) -> dict:
     statistics = storage.statistics(write=False)
     config = settings.model_config(storage)
     torch.manual_seed(settings.seed)
-    model = build_model(config, statistics)
+    model = KStarDiffuser(config, statistics=statistics)
     loss_fn = KStarDiffuserLoss(model)
     ema = make_ema(model, settings.ema_decay)
     optimizer = torch.optim.AdamW(

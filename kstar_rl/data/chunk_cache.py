@@ -64,11 +64,6 @@ class ChunkedReader:
             self._bytes -= evicted.nbytes
         return block
 
-    def invalidate(self, name: str, from_row: int, step: int) -> None:
-        """Forget cached chunks of ``name`` that hold rows >= ``from_row`` (after a write)."""
-        for key in [k for k in self._chunks if k[0] == name and (k[1] + 1) * step > from_row]:
-            self._bytes -= self._chunks.pop(key).nbytes
-
     @staticmethod
     def _empty(array: zarr.Array) -> np.ndarray:
         return np.empty((0, *array.shape[1:]), dtype=array.dtype)

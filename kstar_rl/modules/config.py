@@ -11,14 +11,9 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
-PAPER_CAMERAS = (
-    "front",
-    "overhead",
-    "left_shoulder",
-    "right_shoulder",
-    "left_wrist",
-    "right_wrist",
-)
+from kstar_rl.envs.scene import CAMERAS
+
+PAPER_CAMERAS = CAMERAS  # the paper's six views, as the scene names them
 OBSERVATION_MODES = ("low_dim", "image")
 GRAPH_ENCODERS = ("gcn", "gat", "sage")
 SAMPLERS = ("ddpm", "ddim")
