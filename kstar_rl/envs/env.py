@@ -285,6 +285,7 @@ class BimanualEnv(gym.Env):
 
     # -- dense recording -------------------------------------------------------------------
     def _on_control_step(self) -> bool:
+        self.task.on_control_step(self.model, self.data, self._gripper_command)
         if self.record:
             self._record_frame()
         self._success = self.task.success(self.model, self.data)

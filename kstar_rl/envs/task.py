@@ -83,6 +83,10 @@ class Task(abc.ABC):
     def success(self, model: mujoco.MjModel, data: mujoco.MjData) -> bool:
         """Whether the task is solved in the current state."""
 
+    def on_control_step(self, model: mujoco.MjModel, data: mujoco.MjData, gripper_command):
+        """Called every control step with the commanded openings [2] (a grasp assist's hook)."""
+        return None
+
     # -- shared machinery ------------------------------------------------------------------
     def setup(self, spec: mujoco.MjSpec, scene: SceneConfig) -> None:
         self.table_height = scene.table_height

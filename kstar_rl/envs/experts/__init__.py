@@ -7,6 +7,7 @@ from kstar_rl.envs.experts.handover_item_easy import HandoverItemExpert
 from kstar_rl.envs.experts.lift_ball import LiftBallExpert
 from kstar_rl.envs.experts.pick_laptop import PickLaptopExpert
 from kstar_rl.envs.experts.push_box import PushBoxExpert
+from kstar_rl.envs.experts.sweep_dustpan import SweepDustpanExpert
 
 EXPERTS: dict[str, type[Expert]] = {
     e.task_name: e
@@ -15,6 +16,7 @@ EXPERTS: dict[str, type[Expert]] = {
         PushBoxExpert,
         HandoverItemExpert,
         PickLaptopExpert,
+        SweepDustpanExpert,
         AlohaHandoverItemExpert,
         AlohaLiftPlateExpert,
     )

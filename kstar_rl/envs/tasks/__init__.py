@@ -9,6 +9,7 @@ from kstar_rl.envs.tasks.handover_item_easy import HandoverItemEasy
 from kstar_rl.envs.tasks.lift_ball import LiftBall
 from kstar_rl.envs.tasks.pick_laptop import PickLaptop
 from kstar_rl.envs.tasks.push_box import PushBox
+from kstar_rl.envs.tasks.sweep_dustpan import SweepDustpan
 
 TASKS: dict[str, type[Task]] = {
     t.name: t
@@ -17,6 +18,7 @@ TASKS: dict[str, type[Task]] = {
         PushBox,
         HandoverItemEasy,
         PickLaptop,
+        SweepDustpan,
         AlohaHandoverItemEasy,
         AlohaLiftPlate,
     )
