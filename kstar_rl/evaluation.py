@@ -1,29 +1,37 @@
 """Evaluating a policy on seeded episodes: success with a confidence interval, failure modes,
 and a few rollouts as a GIF.
 
-Episodes run through TorchRL: the task's TorchRL env with `KeyframeHistory`, rolled out by
-``env.rollout`` with the actor. Evaluation seeds start at ``EVAL_SEED_OFFSET``, far from the
-demonstration seeds (0, 1, ...). An episode that raises is recorded as a failure with its error,
-and evaluation goes on.
+Episodes run through a TorchRL collector (`Collector` over a `ParallelEnv` of workers, or
+`MultiSyncCollector`): each worker's env is the task's TorchRL env with `KeyframeHistory`, and
+gymnasium wrappers in the worker give every episode its seed, turn an exception into a recorded
+failure and film the first episodes. Evaluation seeds start at ``EVAL_SEED_OFFSET``, far from
+the demonstration seeds (0, 1, ...).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import tempfile
 import time
 import traceback
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import torch
-from PIL import Image
-from torchrl.envs import TransformedEnv
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import ParallelEnv, TransformedEnv
+from torchrl.envs.utils import ExplorationType
 
 from kstar_rl.data.windows import OBSERVATION_KEYS
 from kstar_rl.envs import make_env
+from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
 from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
 
@@ -98,13 +106,129 @@ class EvaluationReport:
         path.write_text(json.dumps(data, indent=1))
 
 
-def policy_env(task: str, history: int, render: bool = False) -> TransformedEnv:
+def policy_env(
+    task: str,
+    history: int,
+    render: bool = False,
+    wrappers: Sequence[Callable[[gym.Env], gym.Env]] = (),
+) -> TransformedEnv:
     """The task's TorchRL env with the keyframe history the policy reads."""
-    env = make_env(task, render_mode="rgb_array" if render else None)
+    env = make_env(task, render_mode="rgb_array" if render else None, wrappers=wrappers)
     keys = [("observation", k) for k in OBSERVATION_KEYS]
     return TransformedEnv(
         env, KeyframeHistory(history, frame_ranks_from_spec(env.observation_spec, keys))
     )
+
+
+def _worker_env(
+    task: str, history: int, seeds: list[int], film: list[int], out_dir: str, log: str
+) -> TransformedEnv:
+    """One evaluation worker's env: its share of the seeds, errors caught, some episodes filmed.
+
+    Module level (and called through `functools.partial`) so that worker processes can pickle it.
+    """
+    wrappers = [partial(SeedSchedule, seeds=seeds), partial(EpisodeErrors, log=log)]
+    if film:
+        wrappers.append(partial(FilmEpisodes, seeds=film, out_dir=out_dir, prefix=task))
+    return policy_env(task, history, render=bool(film), wrappers=wrappers)
+
+
+class FailSafeActor(TensorDictModuleBase):
+    """The actor, but a call that raises logs the error against each row's episode seed (one
+    JSON line each, like `EpisodeErrors`) and returns NaN actions, which end those episodes as
+    failures in the envs instead of stopping the collector."""
+
+    def __init__(self, actor: KStarActor, log: str | Path):
+        super().__init__()
+        self.actor = actor
+        self.log = str(log)
+        self.in_keys, self.out_keys = actor.in_keys, actor.out_keys
+        self.action_dim = actor.model.codec.env_dim
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        try:
+            return self.actor(tensordict)
+        except Exception as error:
+            seeds = tensordict.get("episode_seed", None)
+            seeds = [-1] if seeds is None else seeds.reshape(-1).tolist()
+            with open(self.log, "a") as f:
+                for seed in seeds:
+                    record = {
+                        "seed": int(seed),
+                        "error": f"policy raised {type(error).__name__}: {error}",
+                        "traceback": traceback.format_exc(limit=4),
+                    }
+                    f.write(json.dumps(record) + "\n")
+            nan = torch.full((*tensordict.batch_size, self.action_dim), float("nan"))
+            tensordict.set("action", nan)
+            return tensordict
+
+
+def make_collector(
+    actor: KStarActor,
+    env_fns: list[Callable[[], TransformedEnv]],
+    kind: str = "sync",
+    frames_per_worker: int = 5,
+):
+    """A TorchRL collector over the workers' envs: ``"sync"`` steps them in a `ParallelEnv` with
+    the policy in this process; ``"multisync"`` runs one `Collector` per worker process, each
+    with its own copy of the policy (`MultiSyncCollector`)."""
+    common = dict(
+        total_frames=-1,
+        exploration_type=ExplorationType.DETERMINISTIC,
+        split_trajs=False,
+        trust_policy=True,
+        auto_register_policy_transforms=False,
+    )
+    if kind == "sync":
+        env = env_fns[0]() if len(env_fns) == 1 else ParallelEnv(len(env_fns), env_fns)
+        return Collector(env, actor, frames_per_batch=frames_per_worker * len(env_fns), **common)
+    if kind == "multisync":
+        return MultiSyncCollector(
+            env_fns, actor, frames_per_batch=frames_per_worker * len(env_fns), **common
+        )
+    raise ValueError(f"collector must be 'sync' or 'multisync', got {kind!r}")
+
+
+class _EpisodeLedger:
+    """Per-trajectory accumulation of collected steps into finished `EpisodeResult` s."""
+
+    def __init__(self, wanted: set[int]):
+        self.wanted = wanted
+        self.open: dict[int, dict] = {}
+        self.done: dict[int, EpisodeResult] = {}
+
+    def add(self, batch: TensorDictBase) -> None:
+        batch = batch.reshape(-1)
+        nxt = batch["next"]
+        traj = batch["collector", "traj_ids"].tolist()
+        seeds = nxt["episode_seed"].tolist()
+        done = nxt["done"].reshape(-1).tolist()
+        success = nxt["success"].reshape(-1).tolist()
+        error = nxt["episode_error"].reshape(-1).tolist()
+        ik = nxt["ik_failure"].reshape(len(batch), -1).any(-1).tolist()
+        collision = nxt["self_collision"].reshape(-1).tolist()
+        for i, t in enumerate(traj):
+            e = self.open.setdefault(t, {"steps": 0, "ik": False, "collision": False})
+            e["steps"] += 1
+            e["ik"] |= ik[i]
+            e["collision"] |= collision[i]
+            if done[i]:
+                del self.open[t]
+                seed = seeds[i]
+                if seed in self.wanted and seed not in self.done:
+                    self.done[seed] = EpisodeResult(
+                        seed=seed,
+                        success=bool(success[i]) and not error[i],
+                        keyframe_steps=e["steps"],
+                        ik_failure=e["ik"],
+                        self_collision=e["collision"],
+                        error="raised (see errors)" if error[i] else "",
+                    )
+
+    @property
+    def finished(self) -> bool:
+        return len(self.done) == len(self.wanted)
 
 
 def evaluate(
@@ -116,55 +240,72 @@ def evaluate(
     video_episodes: int = 2,
     out_dir: str | Path | None = None,
     progress=None,
+    workers: int = 1,
+    collector: str = "sync",
 ) -> EvaluationReport:
-    """Roll the policy out on ``episodes`` seeded episodes of ``task``."""
+    """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
+    through a TorchRL collector over ``workers`` envs (see `make_collector`).
+
+    Worker ``w`` takes seeds ``first_seed + w``, ``+ workers``, ...; episodes past the wanted
+    seeds are dropped. The first ``video_episodes`` seeds are filmed as GIFs in ``out_dir``
+    (none without it). With deterministic sampling the actor's noise is drawn per batch, so a
+    result is reproducible for a given worker count.
+    """
+    if episodes < 1 or workers < 1:
+        raise ValueError(f"episodes and workers must be >= 1, got {episodes}, {workers}")
     started = time.perf_counter()
-    actor = KStarActor(model.eval(), steps=steps)
-    env = policy_env(task, model.config.history, render=video_episodes > 0)
+    workers = min(workers, episodes)
+    wanted = list(range(first_seed, first_seed + episodes))
+    filmed = wanted[:video_episodes] if out_dir is not None else []
+    scratch = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="kstar_eval"))
+    scratch.mkdir(parents=True, exist_ok=True)
+    log = scratch / f"{task}_errors.jsonl"
+    log.unlink(missing_ok=True)
+    env_fns = [
+        partial(
+            _worker_env,
+            task,
+            model.config.history,
+            wanted[w::workers],
+            [s for s in filmed if s in wanted[w::workers]],
+            str(scratch),
+            str(log),
+        )
+        for w in range(workers)
+    ]
+    actor = FailSafeActor(KStarActor(model.eval(), steps=steps), log)
+    ledger = _EpisodeLedger(set(wanted))
+    runner = make_collector(actor, env_fns, collector)
+    try:
+        with torch.inference_mode():
+            for batch in runner:
+                ledger.add(batch)
+                if progress:
+                    progress(len(ledger.done), episodes)
+                if ledger.finished:
+                    break
+    finally:
+        runner.shutdown()
+    errors = _read_errors(log)
     report = EvaluationReport(task)
-    frames: list[np.ndarray] = []
-    gym_env = env.base_env._env.unwrapped  # the BimanualEnv, for its limit and renders
-    for k in range(episodes):
-        seed = first_seed + k
-        record = k < video_episodes
-        try:
-            env.set_seed(seed)
-            with set_exploration_type(ExplorationType.DETERMINISTIC), torch.inference_mode():
-                start = env.reset()
-                if record:
-                    frames.append(gym_env.render())
-                rollout = env.rollout(
-                    gym_env.max_episode_steps,
-                    actor,
-                    callback=(lambda *_: frames.append(gym_env.render())) if record else None,
-                    auto_reset=False,
-                    tensordict=start,
-                    break_when_any_done=True,
-                )
-            after = rollout["next"]
-            report.episodes.append(
-                EpisodeResult(
-                    seed=seed,
-                    success=bool(after["success"].any()),
-                    keyframe_steps=int(rollout.shape[0]),
-                    ik_failure=bool(after["ik_failure"].any()),
-                    self_collision=bool(after["self_collision"].any()),
-                )
-            )
-        except Exception as error:  # one bad episode is a failure, not the end of evaluation
-            reason = f"{type(error).__name__}: {error}\n{traceback.format_exc(limit=3)}"
-            report.episodes.append(EpisodeResult(seed, False, 0, False, False, reason))
-        if progress:
-            progress(report)
-    env.close()
+    for seed in wanted:
+        result = ledger.done[seed]
+        if seed in errors:
+            result.error = errors[seed]
+        report.episodes.append(result)
     report.seconds = time.perf_counter() - started
     if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        if frames:
-            video = out / f"{task}_rollouts.gif"
-            images = [Image.fromarray(f) for f in frames if f is not None]
-            images[0].save(video, save_all=True, append_images=images[1:], duration=400, loop=0)
-            report.video = str(video)
-        report.write_json(out / f"{task}_evaluation.json")
+        videos = [scratch / f"{task}_seed{s}.gif" for s in filmed]
+        report.video = ", ".join(str(v) for v in videos if v.exists()) or None
+        report.write_json(scratch / f"{task}_evaluation.json")
     return report
+
+
+def _read_errors(log: Path) -> dict[int, str]:
+    if not log.exists():
+        return {}
+    errors = {}
+    for line in log.read_text().splitlines():
+        record = json.loads(line)  # the first error of an episode is its cause
+        errors.setdefault(record["seed"], f"{record['error']}\n{record['traceback']}")
+    return errors

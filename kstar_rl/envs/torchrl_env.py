@@ -8,6 +8,8 @@ observations move under ``"observation"`` (``("observation", "joint_pos")``,
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import gymnasium as gym
 import torch
 from torchrl.data import Composite, Unbounded
@@ -25,7 +27,7 @@ INFO_KEYS = (
 )
 
 
-def _info_spec(n_arms: int, device) -> Composite:
+def _info_spec(n_arms: int, device, extra: dict[str, torch.dtype]) -> Composite:
     flag = Unbounded(shape=(), dtype=torch.bool, device=device)
     return Composite(
         success=flag.clone(),
@@ -34,12 +36,21 @@ def _info_spec(n_arms: int, device) -> Composite:
         table_collision=flag.clone(),
         physics_steps=Unbounded(shape=(), dtype=torch.int64, device=device),
         action_clipped=flag.clone(),
+        **{key: Unbounded(shape=(), dtype=dtype, device=device) for key, dtype in extra.items()},
         device=device,
     )
 
 
-def make_env(task: str, device: str | torch.device = "cpu", **env_kwargs) -> TransformedEnv:
+def make_env(
+    task: str,
+    device: str | torch.device = "cpu",
+    wrappers: Sequence[Callable[[gym.Env], gym.Env]] = (),
+    **env_kwargs,
+) -> TransformedEnv:
     """A TorchRL env for ``task`` (a task name); ``env_kwargs`` go to `BimanualEnv`.
+
+    ``wrappers`` are applied to the gymnasium env in order (see `kstar_rl.envs.episode_wrappers`);
+    the ``info`` entries they declare in ``info_entries`` are read like the env's own.
 
     Example:
         >>> from kstar_rl.envs import make_env
@@ -49,10 +60,14 @@ def make_env(task: str, device: str | torch.device = "cpu", **env_kwargs) -> Tra
         torch.Size([2])
     """
     gym_env = gym.make(env_id(task), disable_env_checker=True, **env_kwargs)
+    extra: dict[str, torch.dtype] = {}
+    for wrap in wrappers:
+        gym_env = wrap(gym_env)
+        extra.update(getattr(gym_env, "info_entries", {}))
     env = GymWrapper(gym_env, device=device)
     n_arms = len(gym_env.unwrapped.robot.arm_names)
     env.set_info_dict_reader(
-        default_info_dict_reader(list(INFO_KEYS), spec=_info_spec(n_arms, device))
+        default_info_dict_reader([*INFO_KEYS, *extra], spec=_info_spec(n_arms, device, extra))
     )
     observation_keys = list(gym_env.observation_space.spaces)
     return TransformedEnv(

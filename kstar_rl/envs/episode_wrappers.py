@@ -1,0 +1,116 @@
+"""Gymnasium wrappers that make an env's episodes accountable inside TorchRL collectors.
+
+A collector resets its envs itself, without seeds, and dies with the first exception an env
+raises. For evaluation each episode must have a known seed, an episode that raises must end as
+a recorded failure, and a few episodes should be filmed, all in the worker process that steps
+the env. A wrapper's ``info_entries`` name what it adds to ``info``; `make_env` reads them into
+the collected tensordict.
+"""
+
+from __future__ import annotations
+
+import json
+import traceback
+from collections.abc import Iterable
+from pathlib import Path
+from typing import ClassVar
+
+import gymnasium as gym
+import numpy as np
+import torch
+from PIL import Image
+
+
+class SeedSchedule(gym.Wrapper):
+    """Each reset takes the next seed of ``seeds``; ``info["episode_seed"]`` reports it
+    (-1 once the schedule is spent: those episodes are extra and unseeded)."""
+
+    info_entries: ClassVar[dict[str, torch.dtype]] = {"episode_seed": torch.int64}
+
+    def __init__(self, env: gym.Env, seeds: Iterable[int]):
+        super().__init__(env)
+        self._seeds = iter(int(s) for s in seeds)
+        self._seed = -1
+
+    def reset(self, *, seed=None, options=None):
+        self._seed = next(self._seeds, -1)
+        obs, info = self.env.reset(seed=self._seed if self._seed >= 0 else None, options=options)
+        info["episode_seed"] = np.int64(self._seed)
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info["episode_seed"] = np.int64(self._seed)
+        return obs, reward, terminated, truncated, info
+
+
+class EpisodeErrors(gym.Wrapper):
+    """An exception in ``step`` ends the episode (terminated, no success) instead of the run.
+
+    ``info["episode_error"]`` flags it; the message and traceback are appended, one JSON line per
+    error with the episode's seed, to ``log``.
+    """
+
+    info_entries: ClassVar[dict[str, torch.dtype]] = {"episode_error": torch.bool}
+
+    def __init__(self, env: gym.Env, log: str | Path):
+        super().__init__(env)
+        self._log = Path(log)
+        self._obs = None
+        self._info: dict = {}
+
+    def reset(self, **kwargs):
+        self._obs, self._info = self.env.reset(**kwargs)
+        self._info["episode_error"] = np.bool_(False)
+        return self._obs, self._info
+
+    def step(self, action):
+        try:
+            self._obs, reward, terminated, truncated, self._info = self.env.step(action)
+        except Exception as error:  # one bad episode is a failure, not the end of evaluation
+            record = {
+                "seed": int(self._info.get("episode_seed", -1)),
+                "error": f"{type(error).__name__}: {error}",
+                "traceback": traceback.format_exc(limit=4),
+            }
+            with self._log.open("a") as f:
+                f.write(json.dumps(record) + "\n")
+            info = {**self._info, "success": np.bool_(False), "episode_error": np.bool_(True)}
+            return self._obs, 0.0, True, False, info
+        self._info["episode_error"] = np.bool_(False)
+        return self._obs, reward, terminated, truncated, self._info
+
+
+class FilmEpisodes(gym.Wrapper):
+    """Renders the episodes whose seed is in ``seeds`` and writes each as
+    ``<out_dir>/<prefix>_seed<seed>.gif`` when it ends (needs ``render_mode="rgb_array"``)."""
+
+    def __init__(self, env: gym.Env, seeds: Iterable[int], out_dir: str | Path, prefix: str):
+        super().__init__(env)
+        self._wanted = {int(s) for s in seeds}
+        self._out = Path(out_dir)
+        self._prefix = prefix
+        self._frames: list[np.ndarray] = []
+        self._seed = -1
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._seed = int(info.get("episode_seed", -1))
+        self._frames = [self.env.render()] if self._seed in self._wanted else []
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if self._frames:
+            self._frames.append(self.env.render())
+            if terminated or truncated:
+                self._write()
+        return obs, reward, terminated, truncated, info
+
+    def _write(self) -> None:
+        self._out.mkdir(parents=True, exist_ok=True)
+        images = [Image.fromarray(f) for f in self._frames if f is not None]
+        path = self._out / f"{self._prefix}_seed{self._seed}.gif"
+        images[0].save(path, save_all=True, append_images=images[1:], duration=400, loop=0)
+        self._wanted.discard(self._seed)
+        self._frames = []
