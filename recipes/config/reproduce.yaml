@@ -1,6 +1,6 @@
 # recipes/reproduce.py — the paper's experiments at CPU scale (see the recipe's docstring)
 suite: main            # main, demos, chunk, history, lambda, components, all
-tasks: [lift_ball, push_box, handover_item_easy, pick_laptop]
+tasks: [lift_ball, push_box, handover_item_easy, pick_laptop, sweep_dustpan]
 seeds: [0, 1, 2]
 demos: 100
 steps: 3000
