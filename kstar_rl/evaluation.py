@@ -36,6 +36,7 @@ from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
 
 EVAL_SEED_OFFSET = 100_000
+COLLECTORS = ("sync", "multisync")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -187,7 +188,7 @@ def make_collector(
         return MultiSyncCollector(
             env_fns, actor, frames_per_batch=frames_per_worker * len(env_fns), **common
         )
-    raise ValueError(f"collector must be 'sync' or 'multisync', got {kind!r}")
+    raise ValueError(f"collector must be one of {COLLECTORS}, got {kind!r}")
 
 
 class _EpisodeLedger:
@@ -253,6 +254,8 @@ def evaluate(
     """
     if episodes < 1 or workers < 1:
         raise ValueError(f"episodes and workers must be >= 1, got {episodes}, {workers}")
+    if collector not in COLLECTORS:
+        raise ValueError(f"collector must be one of {COLLECTORS}, got {collector!r}")
     started = time.perf_counter()
     workers = min(workers, episodes)
     wanted = list(range(first_seed, first_seed + episodes))

@@ -1,6 +1,10 @@
 """Evaluate a checkpoint on seeded episodes (seeds disjoint from the demonstrations).
 
-    python recipes/evaluate.py checkpoint=outputs/train/run1/final.pt episodes=100
+    python recipes/evaluate.py checkpoint=outputs/train/run1/final.pt episodes=100 workers=2
+
+Episodes run in a TorchRL collector: ``collector=sync`` (a `Collector` over a `ParallelEnv` of
+``workers`` envs, the policy in this process) or ``collector=multisync`` (`MultiSyncCollector`,
+one policy copy per worker process).
 
 Prints the success table (rate with its 95% Wilson interval, IK-failure and self-collision
 rates, mean keyframe steps); writes <task>_evaluation.json and a GIF of the first rollouts.
@@ -14,6 +18,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import hydra
 from omegaconf import DictConfig
+from tqdm import tqdm
 
 from kstar_rl.data import ZarrStorage
 from kstar_rl.evaluation import evaluate
@@ -24,9 +29,23 @@ from kstar_rl.training import load_checkpoint, load_policy
 def main(cfg: DictConfig) -> None:
     task = cfg.task or ZarrStorage(load_checkpoint(cfg.checkpoint)["store"]).attributes["task"]
     model = load_policy(cfg.checkpoint, use_ema=cfg.ema)
-    report = evaluate(
-        model, task, cfg.episodes, cfg.first_seed, cfg.steps, cfg.video_episodes, cfg.out_dir
-    )
+    with tqdm(total=cfg.episodes, unit="episode", disable=not cfg.progress) as bar:
+
+        def progress(done: int, total: int) -> None:
+            bar.update(done - bar.n)
+
+        report = evaluate(
+            model,
+            task,
+            cfg.episodes,
+            cfg.first_seed,
+            cfg.steps,
+            cfg.video_episodes,
+            cfg.out_dir,
+            progress=progress,
+            workers=cfg.workers,
+            collector=cfg.collector,
+        )
     print(report.table())
     print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")
 

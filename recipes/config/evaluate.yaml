@@ -6,6 +6,9 @@ first_seed: 100000
 steps: null           # sampling steps (default: the model's config)
 video_episodes: 2
 ema: true
+workers: 1            # envs stepped in parallel (ParallelEnv workers or collector processes)
+collector: sync       # sync: Collector over a ParallelEnv; multisync: MultiSyncCollector
+progress: true
 out_dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
 
 hydra:

@@ -100,6 +100,29 @@ def test_an_episode_that_raises_is_a_recorded_failure(store, tmp_path):
     assert "simulated failure" in report.episodes[0].error and not report.episodes[0].success
 
 
+@pytest.mark.parametrize("collector", ["sync", "multisync"])
+def test_collectors_over_two_workers_evaluate_every_seed_once(store, tmp_path, collector):
+    model = load_policy(train(settings(store, tmp_path / "t", 1))["checkpoint"])
+    report = evaluate(
+        model,
+        "lift_ball",
+        episodes=3,
+        video_episodes=1,
+        out_dir=tmp_path / collector,
+        workers=2,
+        collector=collector,
+    )
+    assert [e.seed for e in report.episodes] == [100_000, 100_001, 100_002]
+    assert all(e.keyframe_steps >= 1 and not e.error for e in report.episodes)
+    assert report.video.endswith("lift_ball_seed100000.gif")  # filmed in its worker
+
+
+def test_unknown_collector_is_refused(store, tmp_path):
+    model = load_policy(train(settings(store, tmp_path / "t", 1))["checkpoint"])
+    with pytest.raises(ValueError, match="collector"):
+        evaluate(model, "lift_ball", episodes=1, video_episodes=0, collector="async")
+
+
 def test_wilson_interval():
     low, high = wilson_interval(8, 10)
     assert 0.49 < low < 0.5 and 0.94 < high < 0.95
@@ -131,6 +154,7 @@ def test_recipe_entry_points(store, tmp_path):
         f"checkpoint={out / 'final.pt'}",
         "episodes=1",
         "video_episodes=0",
+        "progress=false",
         f"out_dir={tmp_path / 'eval'}",
     ]
     printed = subprocess.run(
