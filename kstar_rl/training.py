@@ -20,11 +20,13 @@ from typing import Any
 
 import torch
 from diffusers.optimization import get_cosine_schedule_with_warmup
+from torch.nn.parallel import DistributedDataParallel
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
 
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.data.statistics import as_tensors
+from kstar_rl.distributed import gather_objects, init_distributed, replicas_agree
 from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, VisionConfig, make_ema
 
@@ -114,7 +116,15 @@ def _ema_weights(ema) -> dict:
 
 def train(settings: TrainSettings) -> dict:
     """Train; returns {"checkpoint": path, "losses": [(step, loss)], "evaluations":
-    [(step, success rate)], "seconds": s}."""
+    [(step, success rate)], "seconds": s, "rank", "world_size", "episodes" (this rank's shard),
+    "replicas_agree"}.
+
+    Under ``torchrun`` (see `kstar_rl.distributed`) every rank trains a `DistributedDataParallel`
+    replica on its own shard of the store's episodes with ``batch_size`` windows per rank; rank
+    0 writes the checkpoints and logs and runs the evaluations, and the replicas' weights are
+    compared at every checkpoint (a mismatch stops the run).
+    """
+    context = init_distributed()
     out = Path(settings.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     storage = ZarrStorage(settings.store, cache=True)
@@ -123,13 +133,21 @@ def train(settings: TrainSettings) -> dict:
     torch.manual_seed(settings.seed)
     model = KStarDiffuser(config, statistics=statistics)
     loss_fn = KStarDiffuserLoss(model)
+    trainer = DistributedDataParallel(loss_fn) if context.enabled else loss_fn
+    if context.rank:  # same initial weights everywhere, different noise per rank
+        torch.manual_seed(settings.seed + context.rank)
     ema = make_ema(model, settings.ema_decay)
     optimizer = torch.optim.AdamW(
         model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay
     )
     schedule = get_cosine_schedule_with_warmup(optimizer, settings.warmup_steps, settings.steps)
+    shard = (context.rank, context.world_size)
     rb = keyframe_replay_buffer(
-        storage, batch_size=settings.batch_size, history=config.history, chunk=config.chunk
+        storage,
+        batch_size=settings.batch_size,
+        history=config.history,
+        chunk=config.chunk,
+        shard=shard,
     )
     step, history, evaluations = 0, [], []
     resume = settings.resume
@@ -145,15 +163,30 @@ def train(settings: TrainSettings) -> dict:
         step = int(state["step"])
         history = [tuple(x) for x in json.loads(state["losses"])]
         evaluations = [tuple(x) for x in json.loads(state["evaluations"])]
-        torch.set_rng_state(state["rng"])
+        ranks = state.get("rng_by_rank", [state["rng"]])
+        if len(ranks) != context.world_size:
+            raise ValueError(
+                f"{resume} was written by {len(ranks)} rank(s), resuming with "
+                f"{context.world_size}: the sampling streams cannot continue exactly"
+            )
+        torch.set_rng_state(ranks[context.rank])
     logger = (
         get_logger(settings.logger, logger_name=str(out / "logs"), experiment_name="train")
-        if settings.logger
+        if settings.logger and context.is_main
         else None
     )
+    agree = True
 
     def checkpoint(name: str) -> Path:
+        """Collective (every rank calls it); rank 0 writes."""
+        nonlocal agree
         path = out / name
+        rng_by_rank = gather_objects(torch.get_rng_state(), context)
+        agree = replicas_agree(model, context)
+        if not agree:
+            raise RuntimeError(f"step {step}: the data-parallel replicas' weights differ")
+        if not context.is_main:
+            return path
         save_checkpoint(
             path,
             {
@@ -170,6 +203,7 @@ def train(settings: TrainSettings) -> dict:
                 "losses": json.dumps(history),
                 "evaluations": json.dumps(evaluations),
                 "rng": torch.get_rng_state(),
+                **({"rng_by_rank": rng_by_rank} if context.enabled else {}),
             },
         )
         return path
@@ -180,11 +214,16 @@ def train(settings: TrainSettings) -> dict:
         if settings.stop_after is None
         else min(settings.steps, step + settings.stop_after)
     )
-    bar = tqdm(total=settings.steps, initial=step, disable=not settings.progress, unit="step")
+    bar = tqdm(
+        total=settings.steps,
+        initial=step,
+        disable=not (settings.progress and context.is_main),
+        unit="step",
+    )
     model.train()
     while step < last:
         batch = rb.sample()
-        losses = loss_fn(batch)
+        losses = trainer(batch)
         total = losses["loss_diffusion"] + losses["loss_kinematic"]
         value = total.item()
         if not math.isfinite(value):
@@ -203,7 +242,7 @@ def train(settings: TrainSettings) -> dict:
                 for key in ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse"):
                     logger.log_scalar(key, losses[key].item(), step=step)
                 logger.log_scalar("lr", schedule.get_last_lr()[0], step=step)
-        if settings.eval_every and step % settings.eval_every == 0:
+        if settings.eval_every and step % settings.eval_every == 0 and context.is_main:
             # the EMA copy, sampled with seeded noise: the training RNG stream is untouched
             report = evaluate(
                 ema.module, storage.attributes["task"], settings.eval_episodes, video_episodes=0
@@ -219,22 +258,25 @@ def train(settings: TrainSettings) -> dict:
         if step % settings.checkpoint_every == 0:
             checkpoint("latest.pt")
     bar.close()
-    checkpoint("latest.pt")
-    if step < settings.steps:  # stopped early: resume with resume="latest"
-        return {
-            "checkpoint": str(out / "latest.pt"),
-            "losses": history,
-            "seconds": time.perf_counter() - started,
-        }
-    final = checkpoint("final.pt")
-    (out / "config.json").write_text(
-        json.dumps(
-            {"settings": dataclasses.asdict(settings), "model": config_to_dict(config)}, indent=1
-        )
-    )
-    return {
-        "checkpoint": str(final),
+    latest = checkpoint("latest.pt")
+    result = {
+        "checkpoint": str(latest),
         "losses": history,
         "evaluations": evaluations,
         "seconds": time.perf_counter() - started,
+        "rank": context.rank,
+        "world_size": context.world_size,
+        "episodes": list(rb.sampler.episodes(storage)),
+        "replicas_agree": agree,
     }
+    if step < settings.steps:  # stopped early: resume with resume="latest"
+        return result
+    result["checkpoint"] = str(checkpoint("final.pt"))
+    if context.is_main:
+        (out / "config.json").write_text(
+            json.dumps(
+                {"settings": dataclasses.asdict(settings), "model": config_to_dict(config)},
+                indent=1,
+            )
+        )
+    return result

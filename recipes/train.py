@@ -3,6 +3,10 @@
     python recipes/train.py store=data/demos/lift_ball.zarr steps=20000
     python recipes/train.py store=... +model.use_graph=false +model.use_kinematics=false  # DP-EE
     python recipes/train.py out_dir=outputs/train/run1 resume=latest   # continue a run exactly
+    torchrun --standalone --nproc_per_node 2 recipes/train.py store=... out_dir=...  # DDP
+
+Under torchrun each rank trains a DistributedDataParallel replica on its own shard of the
+store's episodes (gloo on CPU, nccl on GPU); batch_size is per rank; rank 0 writes.
 
 Settings: recipes/config/train.yaml (hydra). Writes out_dir/latest.pt (every checkpoint_every
 steps), out_dir/final.pt, out_dir/config.json and TorchRL logger files under out_dir/logs.
@@ -17,16 +21,27 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from kstar_rl.distributed import init_distributed, shutdown_distributed
 from kstar_rl.training import TrainSettings, train
 
 
 @hydra.main(config_path="config", config_name="train", version_base=None)
 def main(cfg: DictConfig) -> None:
     settings = TrainSettings(**OmegaConf.to_container(cfg, resolve=True))
-    result = train(settings)
+    context = init_distributed()
+    try:
+        result = train(settings)
+    finally:
+        shutdown_distributed(context)
     step, loss = result["losses"][-1]
-    print(f"trained {step} steps in {result['seconds']:.0f} s; last loss {loss:.4f}")
-    print(f"checkpoint: {result['checkpoint']}")
+    if context.enabled:
+        print(
+            f"rank {result['rank']}/{result['world_size']}: episodes {result['episodes']}; "
+            f"replicas agree: {result['replicas_agree']}"
+        )
+    if context.is_main:
+        print(f"trained {step} steps in {result['seconds']:.0f} s; last loss {loss:.4f}")
+        print(f"checkpoint: {result['checkpoint']}")
 
 
 if __name__ == "__main__":

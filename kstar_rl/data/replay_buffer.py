@@ -23,19 +23,21 @@ def keyframe_replay_buffer(
     observation_keys: tuple[str, ...] = OBSERVATION_KEYS,
     transforms: list[Transform] | None = None,
     prefetch: int | None = None,
+    shard: tuple[int, int] = (0, 1),
 ) -> TensorDictReplayBuffer:
     """A replay buffer whose ``sample()`` is a batch of keyframe windows.
 
     Each sample has ``("observation", key)`` ``[B, history + 1, ...]``, ``action`` and
     ``target_joint_pos`` ``[B, chunk, ...]``, ``history_is_pad`` and ``action_is_pad``.
     ``transforms`` run after the window is shaped (normalisation, graph features ...).
+    ``shard=(rank, world_size)`` samples only that rank's episodes (`KeyframeWindowSampler`).
     """
     if not isinstance(storage, ZarrStorage):
         storage = ZarrStorage(storage, mode="r", cache=cache)
     writer = ImmutableDatasetWriter() if storage.mode == "r" else EpisodeWriter()
     return TensorDictReplayBuffer(
         storage=storage,
-        sampler=KeyframeWindowSampler(history, chunk),
+        sampler=KeyframeWindowSampler(history, chunk, shard),
         writer=writer,
         transform=Compose(KeyframeWindow(history, chunk, observation_keys), *(transforms or [])),
         batch_size=batch_size,

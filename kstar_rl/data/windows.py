@@ -36,16 +36,22 @@ class KeyframeWindowSampler(Sampler):
     Args:
         history: previous keyframe observations per sample (n; 0, 1, 2 ...).
         chunk: future keyframe actions per sample (m >= 1).
+        shard: ``(index, count)``: sample only episodes ``e`` with ``e % count == index``, so
+            that each of ``count`` data-parallel ranks reads its own part of the store.
 
     The storage needs ``n_episodes``, ``episode_bounds(e)`` and ``keyframes(e)`` (a
     `ZarrStorage` has them). The window table is rebuilt when the storage changes.
     """
 
-    def __init__(self, history: int = 2, chunk: int = 2):
+    def __init__(self, history: int = 2, chunk: int = 2, shard: tuple[int, int] = (0, 1)):
         super().__init__()
         if history < 0 or chunk < 1:
             raise ValueError(f"history must be >= 0 and chunk >= 1, got {history}, {chunk}")
+        index, count = (int(v) for v in shard)
+        if count < 1 or not 0 <= index < count:
+            raise ValueError(f"shard must be (index, count) with 0 <= index < count, got {shard}")
         self.history, self.chunk = int(history), int(chunk)
+        self.shard = (index, count)
         self._table: tuple | None = None
         self._table_key: tuple | None = None
 
@@ -64,7 +70,7 @@ class KeyframeWindowSampler(Sampler):
     def _build(self, storage) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         n, m = self.history, self.chunk
         rows, history_pad, action_pad = [], [], []
-        for episode in range(storage.n_episodes):
+        for episode in self.episodes(storage):
             start, _ = storage.episode_bounds(episode)
             keyframes = storage.keyframes(episode)
             sequence = np.concatenate([[start], keyframes[keyframes > start]]).astype(np.int64)
@@ -76,12 +82,20 @@ class KeyframeWindowSampler(Sampler):
                 history_pad.append(past < 0)
                 action_pad.append(future > last)
         if not rows:
-            raise RuntimeError("the storage holds no keyframe window (no episode with keyframes)")
+            raise RuntimeError(
+                f"shard {self.shard} of the storage ({storage.n_episodes} episodes) holds no "
+                "keyframe window (no episode with keyframes)"
+            )
         return (
             torch.as_tensor(np.stack(rows)),
             torch.as_tensor(np.stack(history_pad)),
             torch.as_tensor(np.stack(action_pad)),
         )
+
+    def episodes(self, storage) -> range:
+        """The episodes this sampler draws from (its shard)."""
+        index, count = self.shard
+        return range(index, storage.n_episodes, count)
 
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         rows, history_pad, action_pad = self.windows(storage)

@@ -184,7 +184,7 @@ def test_demo_job_at_tiny_scale(tmp_path):
     ).stdout
     assert "| lift_ball | 1 |" in printed
     assert (tmp_path / "loss.png").exists() and (
-        tmp_path / "evaluate" / "lift_ball_rollouts.gif"
+        tmp_path / "evaluate" / "lift_ball_seed100000.gif"
     ).exists()
 
 

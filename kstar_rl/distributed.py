@@ -1,0 +1,72 @@
+"""Data-parallel training under ``torchrun``: the process group, and a check that replicas agree.
+
+``torchrun --nproc_per_node N recipes/train.py ...`` sets ``RANK``/``WORLD_SIZE``; `train` then
+wraps its loss module in `DistributedDataParallel` (gloo on CPU, nccl on GPU), samples its own
+shard of the store, and lets rank 0 alone write checkpoints, logs and evaluations. Run plainly,
+nothing here does anything.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import torch
+import torch.distributed as dist
+
+
+@dataclass(frozen=True)
+class DistributedContext:
+    rank: int = 0
+    world_size: int = 1
+
+    @property
+    def enabled(self) -> bool:
+        return self.world_size > 1
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+
+def init_distributed() -> DistributedContext:
+    """Join the process group that ``torchrun`` describes in the environment (if any)."""
+    world_size = int(os.environ.get("WORLD_SIZE", "1"))
+    if world_size <= 1:
+        return DistributedContext()
+    if not dist.is_initialized():
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        dist.init_process_group(backend)
+    return DistributedContext(dist.get_rank(), dist.get_world_size())
+
+
+def shutdown_distributed(context: DistributedContext) -> None:
+    if context.enabled and dist.is_initialized():
+        dist.destroy_process_group()
+
+
+def fingerprint(module: torch.nn.Module) -> torch.Tensor:
+    """[n_tensors, 2] float64 sum and sum of squares of every parameter and buffer."""
+    tensors = [*module.parameters(), *module.buffers()]
+    return torch.stack(
+        [torch.stack([t.double().sum(), t.double().square().sum()]) for t in tensors]
+    )
+
+
+def replicas_agree(module: torch.nn.Module, context: DistributedContext) -> bool:
+    """Whether every rank holds bit-identical weights (compared through their fingerprints)."""
+    if not context.enabled:
+        return True
+    mine = fingerprint(module)
+    gathered = [torch.empty_like(mine) for _ in range(context.world_size)]
+    dist.all_gather(gathered, mine)
+    return all(torch.equal(g, gathered[0]) for g in gathered)
+
+
+def gather_objects(value, context: DistributedContext) -> list:
+    """``value`` from every rank, in rank order (one element when not distributed)."""
+    if not context.enabled:
+        return [value]
+    out = [None] * context.world_size
+    dist.all_gather_object(out, value)
+    return out

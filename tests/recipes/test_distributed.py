@@ -1,0 +1,82 @@
+"""`recipes/train.py` under torchrun: two CPU processes (gloo) train DistributedDataParallel
+replicas on disjoint shards of the store and end with identical weights."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.distributed import fingerprint
+from kstar_rl.training import TrainSettings, load_checkpoint, load_policy, train
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    path = str(tmp_path_factory.mktemp("demos") / "lift_ball.zarr")
+    collect(path, CollectionConfig("lift_ball", 4))
+    return path
+
+
+def torchrun(store: str, out: Path, steps: int, *extra: str) -> str:
+    command = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        str(ROOT / "recipes" / "train.py"),
+        f"store={store}",
+        f"out_dir={out}",
+        f"steps={steps}",
+        "batch_size=4",
+        "warmup_steps=1",
+        "checkpoint_every=2",
+        "progress=false",
+        "logger=",
+        "+model.denoiser_hidden=32",
+        *extra,
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}  # two processes on two cores
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return done.stdout
+
+
+def test_two_ranks_train_identical_replicas_on_their_own_shards(store, tmp_path):
+    printed = torchrun(store, tmp_path / "ddp", 4)
+    ranks = dict(re.findall(r"rank (\d)/2: episodes (\[[^\]]*\]); replicas agree: True", printed))
+    assert set(ranks) == {"0", "1"}, printed  # both compared their weights: identical
+    assert ranks["0"] == "[0, 2]" and ranks["1"] == "[1, 3]"  # disjoint shards
+    state = load_checkpoint(tmp_path / "ddp" / "final.pt")
+    assert state["step"] == 4 and len(state["rng_by_rank"]) == 2
+    assert not torch.equal(*state["rng_by_rank"])  # each rank drew its own noise
+    # rank 0's checkpoint loads as a plain single-process policy
+    trained = load_policy(tmp_path / "ddp" / "final.pt", use_ema=False)
+    assert torch.isfinite(fingerprint(trained)).all()
+
+
+def test_a_distributed_run_resumes_only_with_its_world_size(store, tmp_path):
+    torchrun(store, tmp_path / "ddp", 4, "stop_after=2")
+    with pytest.raises(ValueError, match="2 rank"):
+        train(
+            TrainSettings(
+                store=store,
+                out_dir=str(tmp_path / "ddp"),
+                steps=4,
+                batch_size=4,
+                resume="latest",
+                progress=False,
+                logger="",
+                model={"denoiser_hidden": 32},
+            )
+        )
