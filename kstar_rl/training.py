@@ -52,6 +52,7 @@ class TrainSettings:
     resume: str | None = None  # a checkpoint path, or "latest" in out_dir
     stop_after: int | None = None  # end this run after so many steps (time-boxed jobs)
     progress: bool = True
+    action_source: str = "command"  # labels: keyframes as sent, or "measured" TCP poses
     model: dict[str, Any] = field(default_factory=dict)  # KStarConfig.cpu(**model)
 
     def model_config(self, store: ZarrStorage) -> KStarConfig:
@@ -148,6 +149,7 @@ def train(settings: TrainSettings) -> dict:
         history=config.history,
         chunk=config.chunk,
         shard=shard,
+        action_source=settings.action_source,
     )
     step, history, evaluations = 0, [], []
     resume = settings.resume

@@ -9,7 +9,12 @@ from torchrl.data.replay_buffers.writers import ImmutableDatasetWriter
 from torchrl.envs.transforms import Compose, Transform
 
 from kstar_rl.data.episode_writer import EpisodeWriter
-from kstar_rl.data.windows import OBSERVATION_KEYS, KeyframeWindow, KeyframeWindowSampler
+from kstar_rl.data.windows import (
+    COMMAND_LAG,
+    OBSERVATION_KEYS,
+    KeyframeWindow,
+    KeyframeWindowSampler,
+)
 from kstar_rl.data.zarr_storage import ZarrStorage, as_batch
 
 
@@ -24,6 +29,7 @@ def keyframe_replay_buffer(
     transforms: list[Transform] | None = None,
     prefetch: int | None = None,
     shard: tuple[int, int] = (0, 1),
+    action_source: str = "command",
 ) -> TensorDictReplayBuffer:
     """A replay buffer whose ``sample()`` is a batch of keyframe windows.
 
@@ -31,15 +37,22 @@ def keyframe_replay_buffer(
     ``target_joint_pos`` ``[B, chunk, ...]``, ``history_is_pad`` and ``action_is_pad``.
     ``transforms`` run after the window is shaped (normalisation, graph features ...).
     ``shard=(rank, world_size)`` samples only that rank's episodes (`KeyframeWindowSampler`).
+    ``action_source``: ``"command"`` (the keyframes the expert sent) or ``"measured"`` (the TCP
+    poses reached), see `kstar_rl.data.windows`.
     """
     if not isinstance(storage, ZarrStorage):
         storage = ZarrStorage(storage, mode="r", cache=cache)
     writer = ImmutableDatasetWriter() if storage.mode == "r" else EpisodeWriter()
     return TensorDictReplayBuffer(
         storage=storage,
-        sampler=KeyframeWindowSampler(history, chunk, shard),
+        sampler=KeyframeWindowSampler(
+            history, chunk, shard, COMMAND_LAG if action_source == "command" else None
+        ),
         writer=writer,
-        transform=Compose(KeyframeWindow(history, chunk, observation_keys), *(transforms or [])),
+        transform=Compose(
+            KeyframeWindow(history, chunk, observation_keys, action_source=action_source),
+            *(transforms or []),
+        ),
         batch_size=batch_size,
         prefetch=prefetch,
         collate_fn=as_batch,

@@ -12,8 +12,16 @@ its info (which ``TensorDictReplayBuffer`` writes into the sample); `KeyframeWin
 
 Timeline (history 2, chunk 2; k = the anchor keyframe)::
 
-    frames:   K[k-2]  K[k-1]  K[k]  |  K[k+1]  K[k+2]
-    sample:   ("observation", key)[:, 0..2]  |  action[:, 0..1], target_joint_pos[:, 0..1]
+    frames:   K[k-2]  K[k-1]  K[k]  |  K[k+1]  K[k+2]  |  K[k+1]-lag  K[k+2]-lag
+    sample:   ("observation", key)[:, 0..2]  |  target_joint_pos[:, 0..1]  |  action[:, 0..1]
+
+Action labels (``action_source``): ``"command"`` (default) is the keyframe the expert sent that
+brought the arms to rest at the target keyframe, read from the stored per-frame ``action``
+`COMMAND_LAG` frames before it (the discovered keyframe lies up to ~5 frames past the command's
+end, and every command runs for 25 frames or more). ``"measured"`` is the TCP pose reached
+there, with the gripper command: equal to the command in free motion, but short of it wherever
+a hand presses on something (push_box's strokes end ~3 cm short of their targets, and a policy
+that replays reached poses pushes with no force).
 """
 
 from __future__ import annotations
@@ -28,6 +36,8 @@ from torchrl.envs.transforms import Transform
 
 OBSERVATION_KEYS = ("joint_pos", "joint_vel", "gripper", "tcp_pose", "object_state")
 IMAGE_GROUPS = ("rgb", "depth", "points")
+ACTION_SOURCES = ("command", "measured")
+COMMAND_LAG = 8  # frames (0.16 s at 50 Hz): > the keyframe rule's offset, < any command's length
 
 
 class KeyframeWindowSampler(Sampler):
@@ -38,26 +48,39 @@ class KeyframeWindowSampler(Sampler):
         chunk: future keyframe actions per sample (m >= 1).
         shard: ``(index, count)``: sample only episodes ``e`` with ``e % count == index``, so
             that each of ``count`` data-parallel ranks reads its own part of the store.
+        command_lag: when set, each row also holds, per target keyframe ``f``, the frame
+            ``max(f - command_lag, episode start)`` (``[B, n+1+2m]``): where `KeyframeWindow`
+            reads the commanded action.
 
     The storage needs ``n_episodes``, ``episode_bounds(e)`` and ``keyframes(e)`` (a
     `ZarrStorage` has them). The window table is rebuilt when the storage changes.
     """
 
-    def __init__(self, history: int = 2, chunk: int = 2, shard: tuple[int, int] = (0, 1)):
+    def __init__(
+        self,
+        history: int = 2,
+        chunk: int = 2,
+        shard: tuple[int, int] = (0, 1),
+        command_lag: int | None = COMMAND_LAG,
+    ):
         super().__init__()
         if history < 0 or chunk < 1:
             raise ValueError(f"history must be >= 0 and chunk >= 1, got {history}, {chunk}")
         index, count = (int(v) for v in shard)
         if count < 1 or not 0 <= index < count:
             raise ValueError(f"shard must be (index, count) with 0 <= index < count, got {shard}")
+        if command_lag is not None and command_lag < 0:
+            raise ValueError(f"command_lag must be >= 0 or None, got {command_lag}")
         self.history, self.chunk = int(history), int(chunk)
         self.shard = (index, count)
+        self.command_lag = command_lag
         self._table: tuple | None = None
         self._table_key: tuple | None = None
 
     @property
     def window(self) -> int:
-        return self.history + 1 + self.chunk
+        extra = 0 if self.command_lag is None else self.chunk
+        return self.history + 1 + self.chunk + extra
 
     def windows(self, storage) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """All windows: rows ``[A, W]``, ``history_is_pad [A, n+1]``, ``action_is_pad [A, m]``."""
@@ -78,7 +101,11 @@ class KeyframeWindowSampler(Sampler):
             for j in range(last):  # every keyframe with a next one is an anchor
                 past = np.arange(j - n, j + 1)
                 future = np.arange(j + 1, j + 1 + m)
-                rows.append(sequence[np.concatenate([past.clip(0), future.clip(max=last)])])
+                frames = sequence[np.concatenate([past.clip(0), future.clip(max=last)])]
+                if self.command_lag is not None:
+                    targets = frames[n + 1 :]
+                    frames = np.concatenate([frames, np.maximum(targets - self.command_lag, start)])
+                rows.append(frames)
                 history_pad.append(past < 0)
                 action_pad.append(future > last)
         if not rows:
@@ -113,7 +140,7 @@ class KeyframeWindowSampler(Sampler):
         """Stateless: the windows follow from the storage."""
 
     def state_dict(self) -> dict[str, Any]:
-        return {"history": self.history, "chunk": self.chunk}
+        return {"history": self.history, "chunk": self.chunk, "command_lag": self.command_lag}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         if (state_dict["history"], state_dict["chunk"]) != (self.history, self.chunk):
@@ -123,16 +150,20 @@ class KeyframeWindowSampler(Sampler):
             )
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}(history={self.history}, chunk={self.chunk})"
+        return (
+            f"{type(self).__name__}(history={self.history}, chunk={self.chunk}, "
+            f"command_lag={self.command_lag})"
+        )
 
 
 class KeyframeWindow(Transform):
-    """``[B, n+1+m]`` window frames -> the ``[B]`` training sample.
+    """``[B, n+1+m]`` (``"measured"``) or ``[B, n+1+2m]`` (``"command"``) window frames -> the
+    ``[B]`` training sample.
 
     Out keys: ``("observation", key)`` ``[B, n+1, ...]`` for each observation key (oldest
-    first, the anchor last), ``action`` ``[B, m, 8 * n_arms]`` (per arm: measured TCP position,
-    (w, x, y, z) quaternion, gripper command at the target keyframe: the env's keyframe action)
-    and ``target_joint_pos`` ``[B, m, n_joints]`` (for the kinematic loss). Image groups
+    first, the anchor last), ``action`` ``[B, m, 8 * n_arms]`` (per arm: position, (w, x, y, z)
+    quaternion, gripper: the env's keyframe action; commanded or measured, see the module's
+    docstring) and ``target_joint_pos`` ``[B, m, n_joints]`` (for the kinematic loss). Image groups
     present in the frames (``rgb``, ``depth``, ``points``) are observations too.
 
     A replay-buffer transform only: it changes the batch shape, so it does not run in an env.
@@ -148,6 +179,8 @@ class KeyframeWindow(Transform):
         joint_key: NestedKey = "joint_pos",
         out_action_key: NestedKey = "action",
         out_joint_key: NestedKey = "target_joint_pos",
+        action_source: str = "command",
+        command_key: NestedKey = "action",
     ):
         super().__init__(in_keys=[], out_keys=[])
         if history < 0 or chunk < 1:
@@ -156,30 +189,49 @@ class KeyframeWindow(Transform):
         self.observation_keys = tuple(observation_keys)
         self.pose_key, self.gripper_key, self.joint_key = pose_key, gripper_key, joint_key
         self.out_action_key, self.out_joint_key = out_action_key, out_joint_key
+        if action_source not in ACTION_SOURCES:
+            raise ValueError(
+                f"action_source must be one of {ACTION_SOURCES}, got {action_source!r}"
+            )
+        self.action_source, self.command_key = action_source, command_key
+
+    @property
+    def window(self) -> int:
+        extra = self.chunk if self.action_source == "command" else 0
+        return self.history + 1 + self.chunk + extra
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        window = self.history + 1 + self.chunk
+        window = self.window
         if tensordict.ndim != 2 or tensordict.shape[1] != window:
             raise ValueError(
-                f"KeyframeWindow(history={self.history}, chunk={self.chunk}) needs frames of "
-                f"shape [B, {window}], got {list(tensordict.shape)}"
+                f"KeyframeWindow(history={self.history}, chunk={self.chunk}, "
+                f"action_source={self.action_source!r}) needs frames of shape [B, {window}], "
+                f"got {list(tensordict.shape)}"
             )
-        for key in (self.pose_key, self.gripper_key, self.joint_key, *self.observation_keys):
+        action_keys = (
+            (self.command_key,)
+            if self.action_source == "command"
+            else (self.pose_key, self.gripper_key)
+        )
+        for key in (*action_keys, self.joint_key, *self.observation_keys):
             if key not in tensordict.keys(include_nested=True):
                 raise KeyError(
                     f"window frames lack {key!r} (have {sorted(map(str, tensordict.keys()))})"
                 )
         past = slice(0, self.history + 1)
-        future = slice(self.history + 1, window)
+        future = slice(self.history + 1, self.history + 1 + self.chunk)
         observation = TensorDict({}, batch_size=tensordict.shape[:1])
         for key in self.observation_keys:
             observation.set(key, tensordict.get(key)[:, past])
         for group in IMAGE_GROUPS:
             if group in tensordict.keys():
                 observation.set(group, tensordict.get(group)[:, past])
-        pose = tensordict.get(self.pose_key)[:, future]  # [B, m, arms, 7]
-        gripper = tensordict.get(self.gripper_key)[:, future].to(pose.dtype)  # [B, m, arms]
-        action = torch.cat([pose, gripper.unsqueeze(-1)], dim=-1).flatten(-2)
+        if self.action_source == "command":  # [B, m, 8 * arms], as sent
+            action = tensordict.get(self.command_key)[:, self.history + 1 + self.chunk :]
+        else:
+            pose = tensordict.get(self.pose_key)[:, future]  # [B, m, arms, 7]
+            gripper = tensordict.get(self.gripper_key)[:, future].to(pose.dtype)  # [B, m, arms]
+            action = torch.cat([pose, gripper.unsqueeze(-1)], dim=-1).flatten(-2)
         out = TensorDict(
             {
                 "observation": observation,

@@ -20,7 +20,7 @@ def storage(store_path):
 
 
 def test_window_rows_and_padding(storage):
-    rows, history_pad, action_pad = KeyframeWindowSampler(history=2, chunk=2).windows(storage)
+    rows, history_pad, action_pad = KeyframeWindowSampler(2, 2, command_lag=None).windows(storage)
     # episode 0: keyframe sequence [0, 5, 12, 19] -> 3 anchors; episode 1: [20, 29] -> 1
     expected = [
         [0, 0, 0, 5, 12],
@@ -36,15 +36,25 @@ def test_window_rows_and_padding(storage):
         [True, True, False],
     ]
     assert action_pad.tolist() == [[False, False], [False, False], [False, True], [False, True]]
-    rows0, history0, _ = KeyframeWindowSampler(history=0, chunk=1).windows(storage)
+    rows0, history0, _ = KeyframeWindowSampler(0, 1, command_lag=None).windows(storage)
     assert rows0.tolist() == [[0, 5], [5, 12], [12, 19], [20, 29]]
     assert history0.shape == (4, 1) and not history0.any()
+    # with command labels each row ends with the frames 8 before its targets, clipped to the
+    # episode's start
+    commanded, _, _ = KeyframeWindowSampler(2, 2).windows(storage)
+    assert commanded.tolist() == [
+        [0, 0, 0, 5, 12, 0, 4],
+        [0, 0, 5, 12, 19, 4, 11],
+        [0, 5, 12, 19, 19, 11, 11],
+        [20, 20, 20, 29, 29, 21, 21],
+    ]
 
 
-def test_transform_builds_actions_and_joint_targets(storage):
-    rows, _, _ = KeyframeWindowSampler(2, 2).windows(storage)
+def test_transform_builds_measured_actions_and_joint_targets(storage):
+    rows, _, _ = KeyframeWindowSampler(2, 2, command_lag=None).windows(storage)
     frames = storage.get(rows)
-    sample = KeyframeWindow(2, 2, observation_keys=("joint_pos", "gripper"))(frames)
+    keys = ("joint_pos", "gripper")
+    sample = KeyframeWindow(2, 2, observation_keys=keys, action_source="measured")(frames)
     assert sample.batch_size == torch.Size([4])
     assert sample["observation", "joint_pos"].shape == (4, 3, 4)
     assert sample["observation", "rgb", "front"].shape == (4, 3, 8, 8, 3)
@@ -58,9 +68,25 @@ def test_transform_builds_actions_and_joint_targets(storage):
         sample["target_joint_pos"][1, 0].numpy(), target["joint_pos"].numpy()
     )
     with pytest.raises(ValueError, match=r"needs frames of shape \[B, 5\]"):
-        KeyframeWindow(2, 2)(frames[:, :4])
+        KeyframeWindow(2, 2, action_source="measured")(frames[:, :4])
     with pytest.raises(KeyError, match="object_state"):
-        KeyframeWindow(2, 2)(frames)  # the synthetic frames have no object_state
+        KeyframeWindow(2, 2, action_source="measured")(frames)  # synthetic: no object_state
+
+
+def test_transform_reads_commanded_actions_before_each_target(storage):
+    rows, _, _ = KeyframeWindowSampler(2, 2).windows(storage)
+    frames = storage.get(rows)
+    sample = KeyframeWindow(2, 2, observation_keys=("joint_pos",))(frames)
+    assert sample["action"].shape == (4, 2, 16)
+    # anchor 1 targets frames 12 and 19: labels are the commands stored at frames 4 and 11,
+    # joint targets stay those at the keyframes themselves
+    every = storage.get(torch.arange(len(storage)))
+    torch.testing.assert_close(sample["action"][1], every["action"][[4, 11]])
+    torch.testing.assert_close(sample["target_joint_pos"][1], every["joint_pos"][[12, 19]])
+    with pytest.raises(ValueError, match=r"needs frames of shape \[B, 7\]"):
+        KeyframeWindow(2, 2)(frames[:, :5])
+    with pytest.raises(ValueError, match="action_source"):
+        KeyframeWindow(2, 2, action_source="reached")
 
 
 def test_replay_buffer_samples(storage):
