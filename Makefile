@@ -44,6 +44,8 @@ bench: $(STAMP)
 	$(PY) bench/keyframes.py
 	$(PY) bench/data.py
 	$(PY) bench/policy.py
+	$(PY) bench/sweep_friction.py
+	$(PY) bench/action_labels.py
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache .ruff_cache
