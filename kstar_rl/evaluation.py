@@ -112,9 +112,12 @@ def policy_env(
     history: int,
     render: bool = False,
     wrappers: Sequence[Callable[[gym.Env], gym.Env]] = (),
+    **env_kwargs,
 ) -> TransformedEnv:
-    """The task's TorchRL env with the keyframe history the policy reads."""
-    env = make_env(task, render_mode="rgb_array" if render else None, wrappers=wrappers)
+    """The task's TorchRL env with the keyframe history the policy reads (``env_kwargs`` go to
+    `BimanualEnv`, e.g. ``max_episode_steps``)."""
+    render_mode = "rgb_array" if render else None
+    env = make_env(task, render_mode=render_mode, wrappers=wrappers, **env_kwargs)
     keys = [("observation", k) for k in OBSERVATION_KEYS]
     return TransformedEnv(
         env, KeyframeHistory(history, frame_ranks_from_spec(env.observation_spec, keys))

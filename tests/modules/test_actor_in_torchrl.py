@@ -4,21 +4,14 @@ from __future__ import annotations
 
 import torch
 from torchrl.collectors import Collector
-from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from kstar_rl.envs import make_env
+from kstar_rl.evaluation import policy_env
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser
-from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
-
-KEYS = [("observation", k) for k in ("joint_pos", "gripper", "tcp_pose", "object_state")]
 
 
 def make_policy_env():
-    env = make_env("lift_ball", max_episode_steps=3)
-    return TransformedEnv(
-        env, KeyframeHistory(2, frame_ranks_from_spec(env.observation_spec, KEYS))
-    )
+    return policy_env("lift_ball", history=2, max_episode_steps=3)
 
 
 def test_rollout_and_collector():
