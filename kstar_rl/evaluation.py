@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import tempfile
 import time
 import traceback
@@ -293,6 +294,8 @@ def evaluate(
     finally:
         runner.shutdown()
     errors = _read_errors(log)
+    if out_dir is None:  # the scratch folder only carried the workers' error log
+        shutil.rmtree(scratch, ignore_errors=True)
     report = EvaluationReport(task)
     for seed in wanted:
         result = ledger.done[seed]

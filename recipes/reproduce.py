@@ -167,6 +167,13 @@ def markdown(summary: dict, cfg: DictConfig, command_line: list[str]) -> str:
     return "\n".join(lines)
 
 
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plots(results: list[dict], summary: dict, out: Path) -> list[Path]:
     paths = []
     for suite in dict.fromkeys(k[0] for k in summary):
@@ -192,11 +199,7 @@ def plots(results: list[dict], summary: dict, out: Path) -> list[Path]:
             title=f"{suite}",
         )
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        path = out / f"{suite}_bars.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(_save(fig, out / f"{suite}_bars.png"))
         fig, ax = plt.subplots(figsize=(5, 3.5))  # success vs training step (Figure C)
         for r in (r for r in results if r["suite"] == suite and r["evaluations"]):
             steps, rates = np.array(r["evaluations"]).T
@@ -205,11 +208,7 @@ def plots(results: list[dict], summary: dict, out: Path) -> list[Path]:
             )
         ax.set(xlabel="training step", ylabel="success %", ylim=(0, 105), title=suite)
         ax.legend(fontsize=6)
-        fig.tight_layout()
-        path = out / f"{suite}_curves.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
+        paths.append(_save(fig, out / f"{suite}_curves.png"))
     return paths
 
 
