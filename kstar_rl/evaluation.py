@@ -34,6 +34,7 @@ from kstar_rl.data.windows import OBSERVATION_KEYS
 from kstar_rl.envs import make_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
 from kstar_rl.modules import KStarActor, KStarDiffuser
+from kstar_rl.modules.config import SAMPLERS
 from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
 
 EVAL_SEED_OFFSET = 100_000
@@ -247,9 +248,11 @@ def evaluate(
     progress=None,
     workers: int = 1,
     collector: str = "sync",
+    sampler: str | None = None,
 ) -> EvaluationReport:
     """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
-    through a TorchRL collector over ``workers`` envs (see `make_collector`).
+    through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
+    ``sampler`` ("ddpm" or "ddim") override the model's sampling configuration.
 
     Worker ``w`` takes seeds ``first_seed + w``, ``+ workers``, ...; episodes past the wanted
     seeds are dropped. The first ``video_episodes`` seeds are filmed as GIFs in ``out_dir``
@@ -260,6 +263,8 @@ def evaluate(
         raise ValueError(f"episodes and workers must be >= 1, got {episodes}, {workers}")
     if collector not in COLLECTORS:
         raise ValueError(f"collector must be one of {COLLECTORS}, got {collector!r}")
+    if sampler is not None and sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {SAMPLERS} or None, got {sampler!r}")
     started = time.perf_counter()
     workers = min(workers, episodes)
     wanted = list(range(first_seed, first_seed + episodes))
@@ -280,7 +285,7 @@ def evaluate(
         )
         for w in range(workers)
     ]
-    actor = FailSafeActor(KStarActor(model.eval(), steps=steps), log)
+    actor = FailSafeActor(KStarActor(model.eval(), steps=steps, sampler=sampler), log)
     ledger = _EpisodeLedger(set(wanted))
     runner = make_collector(actor, env_fns, collector)
     try:

@@ -45,6 +45,7 @@ def main(cfg: DictConfig) -> None:
             progress=progress,
             workers=cfg.workers,
             collector=cfg.collector,
+            sampler=cfg.sampler,
         )
     print(report.table())
     print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")

@@ -17,6 +17,7 @@ PAPER_CAMERAS = CAMERAS  # the paper's six views, as the scene names them
 OBSERVATION_MODES = ("low_dim", "image")
 GRAPH_ENCODERS = ("gcn", "gat", "sage")
 SAMPLERS = ("ddpm", "ddim")
+PREDICTION_TYPES = ("epsilon", "sample")
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,7 @@ class KStarConfig:
     train_steps: int = 100
     beta_schedule: str = "squaredcos_cap_v2"
     sampler: str = "ddpm"
+    prediction_type: str = "epsilon"  # what the denoiser predicts: the noise, or the clean chunk
     inference_steps: int = 1  # the supplement's reverse steps; any number works
     # loss and training (Table D)
     loss_lambda: float = 0.9
@@ -82,6 +84,7 @@ class KStarConfig:
             (self.observation_mode in OBSERVATION_MODES, "observation_mode", OBSERVATION_MODES),
             (self.graph_encoder in GRAPH_ENCODERS, "graph_encoder", GRAPH_ENCODERS),
             (self.sampler in SAMPLERS, "sampler", SAMPLERS),
+            (self.prediction_type in PREDICTION_TYPES, "prediction_type", PREDICTION_TYPES),
         ]
         for ok, name, allowed in checks:
             if not ok:
@@ -107,7 +110,8 @@ class KStarConfig:
 
     @classmethod
     def cpu(cls, **changes) -> KStarConfig:
-        """CPU scale: low-dim observations, single task (no language), 10 DDIM steps."""
+        """CPU scale: low-dim observations, single task (no language), 10 DDIM steps, and the
+        denoiser predicting the clean chunk."""
         base = dict(
             observation_mode="low_dim",
             use_language=False,
@@ -122,6 +126,9 @@ class KStarConfig:
             step_embedding=64,
             sampler="ddim",
             inference_steps=10,
+            # clean-chunk prediction: at CPU training lengths (3k steps) it places keyframes to
+            # 0.4 cm where noise prediction is at 1.1-1.9 cm (docs/results.md)
+            prediction_type="sample",
             warmup_steps=500,
             train_steps_total=20_000,
         )

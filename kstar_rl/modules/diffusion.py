@@ -1,8 +1,10 @@
 """DDPM training noise and DDPM/DDIM sampling with diffusers' schedulers (method §5).
 
-Training uses DDPM's forward process with ``train_steps`` (100) steps and epsilon prediction;
-sampling runs either scheduler with any number of inference steps (1 ... train_steps) on the
-same noise schedule. Samples are clipped to [-1, 1], the range of the action representation.
+Training uses DDPM's forward process with ``train_steps`` (100) steps; the denoiser predicts
+the noise (``prediction_type="epsilon"``, Diffusion Policy's choice) or the clean chunk
+(``"sample"``); sampling runs either scheduler with any number of inference steps
+(1 ... train_steps) on the same noise schedule. Samples are clipped to [-1, 1], the range of
+the action representation.
 """
 
 from __future__ import annotations
@@ -16,13 +18,19 @@ SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler}
 
 
 class ChunkDiffusion:
-    def __init__(self, train_steps: int = 100, beta_schedule: str = "squaredcos_cap_v2"):
+    def __init__(
+        self,
+        train_steps: int = 100,
+        beta_schedule: str = "squaredcos_cap_v2",
+        prediction_type: str = "epsilon",
+    ):
         self.train_steps = train_steps
+        self.prediction_type = prediction_type
         self.scheduler = DDPMScheduler(
             num_train_timesteps=train_steps,
             beta_schedule=beta_schedule,
             clip_sample=True,
-            prediction_type="epsilon",
+            prediction_type=prediction_type,
             # "trailing": a single inference step starts from t = T - 1, not from t = 0
             timestep_spacing="trailing",
         )
@@ -37,6 +45,10 @@ class ChunkDiffusion:
             0, self.train_steps, (clean.shape[0],), generator=generator, device=clean.device
         )
         return self.scheduler.add_noise(clean, noise, step), noise, step
+
+    def target(self, clean: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """What the denoiser is trained to output for this noised sample."""
+        return noise if self.prediction_type == "epsilon" else clean
 
     def sampler(self, kind: str, steps: int):
         key = (kind, steps)
@@ -60,16 +72,16 @@ class ChunkDiffusion:
         generator: torch.Generator | None = None,
         device: torch.device | str = "cpu",
     ) -> torch.Tensor:
-        """Run the reverse chain; ``denoise(x, k)`` predicts the noise at the k-th timestep
-        of ``self.timesteps(kind, steps)``."""
+        """Run the reverse chain; ``denoise(x, k)`` predicts the noise (or the clean chunk) at
+        the k-th timestep of ``self.timesteps(kind, steps)``."""
         scheduler = self.sampler(kind, steps)
         x = torch.randn(shape, generator=generator, device=device)
         for k, t in enumerate(scheduler.timesteps):
-            epsilon = denoise(x, k)
+            output = denoise(x, k)
             if kind == "ddim":
-                x = scheduler.step(epsilon, t, x, eta=0.0).prev_sample
+                x = scheduler.step(output, t, x, eta=0.0).prev_sample
             else:
-                x = scheduler.step(epsilon, t, x, generator=generator).prev_sample
+                x = scheduler.step(output, t, x, generator=generator).prev_sample
         return x.clamp(-1, 1)
 
     def timesteps(self, kind: str, steps: int) -> torch.Tensor:

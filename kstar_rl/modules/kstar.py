@@ -63,6 +63,26 @@ def default_bounds(robot, n_objects: int) -> dict[str, tuple[np.ndarray, np.ndar
     }
 
 
+def action_position_bounds(tcp_bounds, statistics: dict | None) -> tuple[torch.Tensor, ...]:
+    """``[arms, 3]`` position bounds of the action codec: the TCP positions observed and, when
+    the statistics have them, the commanded keyframe positions (per-frame ``action``).
+
+    Commands lie outside the reached poses where contact stops the hand (push_box's strokes
+    reach up to 8 cm past where the hand ends up); bounds from the reached poses alone would
+    clip those targets at sampling, which keeps samples in [-1, 1].
+    """
+    low, high = (torch.as_tensor(b, dtype=torch.float32)[:, :3] for b in tcp_bounds)
+    if statistics and "action" in statistics:
+        arms = low.shape[0]
+        stats = statistics["action"]
+        command_low, command_high = (
+            torch.as_tensor(stats[n], dtype=torch.float32).reshape(arms, -1)[:, :3]
+            for n in ("min", "max")
+        )
+        low, high = torch.minimum(low, command_low), torch.maximum(high, command_high)
+    return low, high
+
+
 class KStarDiffuser(nn.Module):
     """The KStar Diffuser network.
 
@@ -102,10 +122,7 @@ class KStarDiffuser(nn.Module):
                     f"{robot.name} observation has {self.frame_shapes[key]}"
                 )
         self.normalizer = MinMaxNormalize(bounds)
-        tcp_low, tcp_high = (
-            torch.as_tensor(b, dtype=torch.float32)[:, :3] for b in bounds["tcp_pose"]
-        )
-        self.codec = ActionCodec(tcp_low, tcp_high)
+        self.codec = ActionCodec(*action_position_bounds(bounds["tcp_pose"], statistics))
 
         state_keys = LOW_DIM_KEYS if c.observation_mode == "low_dim" else PROPRIO_KEYS
         frame_dims = {k: int(np.prod(self.frame_shapes[k])) for k in state_keys}
@@ -157,7 +174,7 @@ class KStarDiffuser(nn.Module):
             c.denoiser_blocks,
             c.step_embedding,
         )
-        self.diffusion = ChunkDiffusion(c.train_steps, c.beta_schedule)
+        self.diffusion = ChunkDiffusion(c.train_steps, c.beta_schedule, c.prediction_type)
 
     # -- language --------------------------------------------------------------------------
     def set_instruction(self, instruction: str) -> None:
@@ -238,7 +255,8 @@ class KStarDiffuser(nn.Module):
         return Conditioning(torch.cat(parts, -1), joints)
 
     def losses(self, batch: TensorDictBase, generator: torch.Generator | None = None) -> dict:
-        """Unweighted ``diffusion_mse`` (noise prediction, masked by ``action_is_pad``) and
+        """Unweighted ``diffusion_mse`` (of the noise or, with ``prediction_type="sample"``, the
+        clean chunk; masked by ``action_is_pad``) and
         ``joint_mse`` (predicted vs demonstrated joints at the target keyframes)."""
         c = self.config
         for key in ("observation", "action"):
@@ -260,7 +278,8 @@ class KStarDiffuser(nn.Module):
         conditioning = self.condition(batch.get("observation"))
         predicted = self.denoiser(noisy, step, conditioning.features)
         count = valid.sum().clamp(min=1)
-        diffusion_mse = ((predicted - noise).square() * valid).sum() / (count * clean.shape[-1])
+        objective = self.diffusion.target(clean, noise)
+        diffusion_mse = ((predicted - objective).square() * valid).sum() / (count * clean.shape[-1])
         joint_mse = torch.zeros((), device=action.device)
         if conditioning.joints is not None:
             if "target_joint_pos" not in batch.keys():

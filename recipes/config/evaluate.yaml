@@ -4,6 +4,7 @@ task: null            # default: the task of the checkpoint's training store
 episodes: 20
 first_seed: 100000
 steps: null           # sampling steps (default: the model's config)
+sampler: null         # ddpm or ddim (default: the model's config)
 video_episodes: 2
 ema: true
 workers: 1            # envs stepped in parallel (ParallelEnv workers or collector processes)

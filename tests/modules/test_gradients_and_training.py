@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import torch
+from torch import nn
 
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
+from kstar_rl.modules.ema import WARMUP_POWER, ema_decay_at
 from kstar_rl.modules.example_batch import policy_batch
 
 
@@ -45,7 +47,7 @@ def test_lambda_one_gives_the_joint_head_no_kinematic_gradient():
 
 def test_ema_follows_the_model():
     model = KStarDiffuser(KStarConfig.cpu())
-    ema = make_ema(model, decay=0.5)
+    ema = make_ema(model, decay=0.5, warmup_power=None)
     ema.update_parameters(model)  # the first update copies
     with torch.no_grad():
         for p in model.parameters():
@@ -54,6 +56,24 @@ def test_ema_follows_the_model():
     first = next(model.parameters())
     averaged = next(ema.module.parameters())
     assert torch.allclose(averaged, first - 0.5)  # halfway between the copy and the model
+
+
+def test_ema_warmup_forgets_the_initial_weights():
+    """With the warm-up, the initial weights' share after n updates falls like n ** -0.75
+    instead of 0.999 ** n: after 3000 updates it is under 1% (a fixed decay keeps 5%)."""
+    assert ema_decay_at(1, 0.999) < 0.5 and ema_decay_at(100_000, 0.999) == 0.999
+    model = nn.Linear(1, 1, bias=False)
+    for warmup, most in ((WARMUP_POWER, 0.01), (None, 0.06)):
+        with torch.no_grad():
+            model.weight.fill_(1.0)
+        ema = make_ema(model, decay=0.999, warmup_power=warmup)
+        ema.update_parameters(model)
+        with torch.no_grad():
+            model.weight.fill_(0.0)
+        for _ in range(3000):
+            ema.update_parameters(model)
+        share = float(ema.module.weight)
+        assert share < most and (warmup is not None or share > 0.04), (warmup, share)
 
 
 def _statistics(batch) -> dict:

@@ -113,6 +113,9 @@ def test_config_validation():
         KStarConfig.cpu(graph_encoder="mpnn")
     with pytest.raises(ValueError, match="inference_steps must be in"):
         KStarConfig.cpu(inference_steps=0)
+    with pytest.raises(ValueError, match="prediction_type must be one of"):
+        KStarConfig.cpu(prediction_type="v_prediction")
+    assert KStarConfig.paper().prediction_type == "epsilon"  # method §5: noise prediction
     dp = KStarConfig.cpu().dp_ee()
     assert not dp.use_graph and not dp.use_kinematics
     paper = KStarConfig.paper()
@@ -124,3 +127,34 @@ def test_config_validation():
         64,
         0.9,
     )
+
+
+def test_commanded_positions_past_the_reached_ones_are_not_clipped():
+    """The codec's position range covers the stored commands as well as the reached TCP poses:
+    a command 8 cm past every reached pose survives encode -> clamp to [-1, 1] -> decode."""
+    tcp = torch.tensor([[0.0, -0.4, 0.8, 0, 0, 0, 0], [0.0, -0.4, 0.8, 0, 0, 0, 0]])
+    statistics = {"tcp_pose": {"min": tcp, "max": tcp + torch.tensor([0.2, 0.6, 0.4, 1, 1, 1, 1])}}
+    command = torch.zeros(16)
+    command[[0, 1, 2, 3, 8, 9, 10, 11]] = torch.tensor([0.1, 0.28, 1.0, 1.0, 0.1, 0.28, 1.0, 1.0])
+    command_low, command_high = command.clone(), command.clone()
+    command_low[[1, 9]] = -0.3
+    statistics["action"] = {"min": command_low, "max": command_high}
+    for stats, survives in ((statistics, True), ({"tcp_pose": statistics["tcp_pose"]}, False)):
+        model = KStarDiffuser(KStarConfig.cpu(), statistics=stats)
+        decoded = model.codec.decode(model.codec.encode(command).clamp(-1, 1))
+        assert torch.allclose(decoded[[1, 9]], command[[1, 9]], atol=1e-5) == survives
+
+
+@pytest.mark.parametrize("prediction_type", ["epsilon", "sample"])
+def test_the_diffusion_loss_regresses_what_the_prediction_type_names(prediction_type):
+    """The loss is the MSE to the noise (epsilon) or to the encoded clean chunk (sample): a
+    denoiser that outputs exactly that target has zero diffusion loss."""
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu(prediction_type=prediction_type))
+    batch = policy_batch()
+    clean = model.codec.encode(batch["action"].float())
+    _, noise, _ = model.diffusion.add_noise(clean, torch.Generator().manual_seed(5))
+    wanted = noise if prediction_type == "epsilon" else clean
+    model.denoiser.forward = lambda *args: wanted
+    losses = model.losses(batch, generator=torch.Generator().manual_seed(5))
+    assert float(losses["diffusion_mse"]) < 1e-10
