@@ -1,0 +1,67 @@
+"""How precisely trained checkpoints place keyframes on their own training windows.
+
+    python bench/keyframe_precision.py CHECKPOINT [CHECKPOINT ...] [--windows 512]
+        [--samplers ddim:1 ddim:10 ddpm:10 ddpm:100]
+
+For a batch of windows from each checkpoint's training store, the next keyframe sampled by the
+(EMA) policy against its label: position error of each arm (cm, median and p90 over arms x
+windows) and how often the gripper is on the wrong side of 0.5. No simulation: it separates a
+policy that cannot fit its demonstrations from one that fits them and fails in the scene. Needs
+checkpoints (recipes/train.py), so it is not part of ``make bench``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from kstar_rl.data import keyframe_replay_buffer
+from kstar_rl.modules.action_codec import ENV_ARM_DIM
+from kstar_rl.training import load_checkpoint, load_policy
+
+
+def precision(checkpoint: str, windows: int, samplers: list[tuple[str, int]]) -> list[str]:
+    model = load_policy(checkpoint, use_ema=True)
+    c = model.config
+    torch.manual_seed(0)
+    buffer = keyframe_replay_buffer(
+        load_checkpoint(checkpoint)["store"], batch_size=windows, history=c.history, chunk=c.chunk
+    )
+    batch = buffer.sample()
+    label = batch["action"][:, 0].unflatten(-1, (-1, ENV_ARM_DIM))
+    rows = []
+    for kind, steps in samplers:
+        sampled, _ = model.sample(
+            batch["observation"], steps, kind, torch.Generator().manual_seed(0)
+        )
+        sampled = sampled[:, 0].unflatten(-1, (-1, ENV_ARM_DIM))
+        error = (sampled[..., :3] - label[..., :3]).norm(dim=-1) * 100
+        gripper = ((sampled[..., 7] > 0.5) != (label[..., 7] > 0.5)).float().mean()
+        rows.append(
+            f"| {checkpoint} | {c.prediction_type} | {kind} {steps} | {error.median():.2f} "
+            f"| {error.quantile(0.9):.2f} | {gripper:.1%} |"
+        )
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoints", nargs="+")
+    parser.add_argument("--windows", type=int, default=512)
+    parser.add_argument("--samplers", nargs="+", default=["ddim:1", "ddim:10", "ddpm:10"])
+    args = parser.parse_args()
+    samplers = []
+    for spec in args.samplers:
+        kind, _, steps = spec.partition(":")
+        if not steps.isdigit():
+            parser.error(f"a sampler is KIND:STEPS like ddim:10, got {spec!r}")
+        samplers.append((kind, int(steps)))
+    print("| checkpoint | prediction | sampler | median (cm) | p90 (cm) | gripper wrong |")
+    print("|---|---|---|---|---|---|")
+    for checkpoint in args.checkpoints:
+        print("\n".join(precision(checkpoint, args.windows, samplers)), flush=True)
+
+
+if __name__ == "__main__":
+    main()
