@@ -33,6 +33,7 @@ from torchrl.envs.utils import ExplorationType
 from kstar_rl.data.windows import OBSERVATION_KEYS
 from kstar_rl.envs import make_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
+from kstar_rl.envs.tasks import make_task
 from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.modules.config import SAMPLERS
 from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
@@ -127,7 +128,13 @@ def policy_env(
 
 
 def _worker_env(
-    task: str, history: int, seeds: list[int], film: list[int], out_dir: str, log: str
+    task: str,
+    history: int,
+    seeds: list[int],
+    film: list[int],
+    out_dir: str,
+    log: str,
+    task_options: dict | None = None,
 ) -> TransformedEnv:
     """One evaluation worker's env: its share of the seeds, errors caught, some episodes filmed.
 
@@ -136,7 +143,9 @@ def _worker_env(
     wrappers = [partial(SeedSchedule, seeds=seeds), partial(EpisodeErrors, log=log)]
     if film:
         wrappers.append(partial(FilmEpisodes, seeds=film, out_dir=out_dir, prefix=task))
-    return policy_env(task, history, render=bool(film), wrappers=wrappers)
+    return policy_env(
+        task, history, render=bool(film), wrappers=wrappers, task_options=task_options
+    )
 
 
 class FailSafeActor(TensorDictModuleBase):
@@ -249,10 +258,12 @@ def evaluate(
     workers: int = 1,
     collector: str = "sync",
     sampler: str | None = None,
+    task_options: dict | None = None,
 ) -> EvaluationReport:
     """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
     through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
-    ``sampler`` ("ddpm" or "ddim") override the model's sampling configuration.
+    ``sampler`` ("ddpm" or "ddim") override the model's sampling configuration;
+    ``task_options`` go to the task's constructor (`make_task`).
 
     Worker ``w`` takes seeds ``first_seed + w``, ``+ workers``, ...; episodes past the wanted
     seeds are dropped. The first ``video_episodes`` seeds are filmed as GIFs in ``out_dir``
@@ -265,6 +276,7 @@ def evaluate(
         raise ValueError(f"collector must be one of {COLLECTORS}, got {collector!r}")
     if sampler is not None and sampler not in SAMPLERS:
         raise ValueError(f"sampler must be one of {SAMPLERS} or None, got {sampler!r}")
+    make_task(task, **(task_options or {}))  # a bad option fails here, not in a worker
     started = time.perf_counter()
     workers = min(workers, episodes)
     wanted = list(range(first_seed, first_seed + episodes))
@@ -282,6 +294,7 @@ def evaluate(
             [s for s in filmed if s in wanted[w::workers]],
             str(scratch),
             str(log),
+            dict(task_options or {}),
         )
         for w in range(workers)
     ]

@@ -17,7 +17,7 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from kstar_rl.data import ZarrStorage
@@ -46,6 +46,7 @@ def main(cfg: DictConfig) -> None:
             workers=cfg.workers,
             collector=cfg.collector,
             sampler=cfg.sampler,
+            task_options=OmegaConf.to_container(cfg.task_options),
         )
     print(report.table())
     print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")

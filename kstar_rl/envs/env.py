@@ -19,8 +19,8 @@ sampled every control step.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
-from typing import ClassVar
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
@@ -57,6 +57,8 @@ class BimanualEnv(gym.Env):
         shadows, multisampling: rendering quality (off by default, for speed).
         render_mode: ``"rgb_array"`` renders the front camera in ``render()``.
         record: keep the dense trajectory (every control step) for demonstrations.
+        task_options: constructor arguments of the named task (e.g. ``{"grasp_assist": True}``
+            for sweep_dustpan).
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
@@ -75,12 +77,15 @@ class BimanualEnv(gym.Env):
         multisampling: int = 0,
         render_mode: str | None = None,
         record: bool = False,
+        task_options: Mapping[str, Any] | None = None,
     ):
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        self.task = make_task(task) if isinstance(task, str) else task
+        if task_options and not isinstance(task, str):
+            raise ValueError("task_options apply to a task given by name, not to a Task instance")
+        self.task = make_task(task, **(task_options or {})) if isinstance(task, str) else task
         self.robot = make_robot(self.task.robot)
         self.action_mode = action_mode
         self.render_mode = render_mode

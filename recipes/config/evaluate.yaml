@@ -1,6 +1,7 @@
 # recipes/evaluate.py — a checkpoint on seeded episodes disjoint from the demonstrations
 checkpoint: ???
 task: null            # default: the task of the checkpoint's training store
+task_options: {}      # the task's constructor arguments, e.g. +task_options.grasp_assist=true
 episodes: 20
 first_seed: 100000
 steps: null           # sampling steps (default: the model's config)

@@ -4,10 +4,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from kstar_rl.envs import BimanualEnv
+from kstar_rl.envs import BimanualEnv, make_env
 from kstar_rl.envs.experts import make_expert
 from kstar_rl.envs.experts.base import expert_rng
 from kstar_rl.envs.task import set_free_pose
+from kstar_rl.envs.tasks import make_task
 from kstar_rl.envs.tasks.sweep_dustpan import (
     DIRT_COUNT,
     DIRT_HALF,
@@ -92,3 +93,16 @@ def test_contact_only_by_default(env):
 def test_bad_head_friction_is_refused():
     with pytest.raises(ValueError, match="head_friction"):
         SweepDustpan(head_friction=0.0)
+
+
+def test_task_options_reach_the_task_by_name():
+    """The grasp assist switched on through the env's name-based construction, as the
+    evaluation recipe does (``+task_options.grasp_assist=true``); unknown options are named."""
+    env = make_env("sweep_dustpan", task_options={"grasp_assist": True})
+    task = env.base_env._env.unwrapped.task
+    assert task.grasp_assist
+    env.close()
+    with pytest.raises(ValueError, match=r"no option 'grasp'.*grasp_assist"):
+        make_task("sweep_dustpan", grasp=True)
+    with pytest.raises(ValueError, match="not to a Task instance"):
+        BimanualEnv(SweepDustpan(), task_options={"grasp_assist": True})

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import inspect
+
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks.aloha_handover_item_easy import AlohaHandoverItemEasy
 from kstar_rl.envs.tasks.aloha_lift_plate import AlohaLiftPlate
@@ -25,9 +27,16 @@ TASKS: dict[str, type[Task]] = {
 }
 
 
-def make_task(name: str) -> Task:
-    """A fresh instance of the named task."""
-    try:
-        return TASKS[name]()
-    except KeyError:
-        raise ValueError(f"unknown task {name!r}; expected one of {sorted(TASKS)}") from None
+def make_task(name: str, **options) -> Task:
+    """A fresh instance of the named task; ``options`` go to its constructor (e.g.
+    ``make_task("sweep_dustpan", grasp_assist=True)``)."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; expected one of {sorted(TASKS)}")
+    accepted = inspect.signature(TASKS[name]).parameters
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise ValueError(
+            f"task {name!r} has no option {', '.join(map(repr, unknown))}; "
+            f"its options are {sorted(accepted) or 'none'}"
+        )
+    return TASKS[name](**options)
