@@ -31,6 +31,7 @@ from omegaconf import DictConfig
 
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate
+from kstar_rl.modules import KStarConfig
 from kstar_rl.training import TrainSettings, load_policy, train
 
 # method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
@@ -81,15 +82,51 @@ def cells(cfg: DictConfig) -> list[tuple[str, str, str, dict]]:
     return [(s, v, t, o) for s in names for v, o in SUITES[s] for t in cfg.tasks]
 
 
+def cell_folder(out: Path, suite: str, variant: str, task: str, seed: int) -> Path:
+    return out / suite / variant.replace(" ", "_").replace(",", "") / task / f"seed{seed}"
+
+
+def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tuple:
+    """What decides a cell's training and evaluation: overrides equal to the CPU preset's
+    values drop out, so that history 2 and the components' "full" are the main KStar run."""
+    overrides = dict(overrides)
+    demos = int(overrides.pop("demos", cfg.demos))
+    preset = KStarConfig.cpu()
+    changed = {k: v for k, v in overrides.items() if getattr(preset, k) != v}
+    return task, seed, demos, tuple(sorted(changed.items()))
+
+
+def finished_twin(cfg: DictConfig, identity: tuple, out: Path) -> Path | None:
+    """The result file of a finished cell of any suite with the same identity."""
+    task, seed = identity[:2]
+    for suite, variants in SUITES.items():
+        for variant, overrides in variants:
+            twin = cell_folder(out, suite, variant, task, seed) / "result.json"
+            if twin.exists() and run_identity(cfg, task, overrides, seed) == identity:
+                return twin
+    return None
+
+
 def run_cell(
     cfg: DictConfig, suite: str, variant: str, task: str, overrides: dict, seed: int, out: Path
 ) -> dict:
-    overrides = dict(overrides)
-    demos = int(overrides.pop("demos", cfg.demos))
-    folder = out / suite / variant.replace(" ", "_").replace(",", "") / task / f"seed{seed}"
+    """Train and evaluate one cell, or reuse its result: its own when it finished before, or
+    a twin's (`finished_twin`, recorded as ``same_run_as``) since CPU training is
+    deterministic."""
+    folder = cell_folder(out, suite, variant, task, seed)
     result_file = folder / "result.json"
     if result_file.exists():
         return json.loads(result_file.read_text())
+    twin = finished_twin(cfg, run_identity(cfg, task, overrides, seed), out)
+    if twin is not None:
+        result = json.loads(twin.read_text())
+        origin = result.get("same_run_as") or str(twin.parent.relative_to(out))
+        result.update(suite=suite, variant=variant, same_run_as=origin)
+        folder.mkdir(parents=True, exist_ok=True)
+        result_file.write_text(json.dumps(result, indent=1))
+        return result
+    overrides = dict(overrides)
+    demos = int(overrides.pop("demos", cfg.demos))
     store = Path(cfg.data_dir) / f"{task}_{demos}.zarr"
     store.parent.mkdir(parents=True, exist_ok=True)
     collect(str(store), CollectionConfig(task, demos, workers=cfg.workers))

@@ -218,3 +218,19 @@ def test_reproduce_at_tiny_scale(tmp_path):
     assert (tmp_path / "out" / "main_curves.png").exists()
     rerun = subprocess.run(command, capture_output=True, text=True, check=True, timeout=600).stdout
     assert rerun.count("seed 0") == 2  # finished cells are read back, not retrained
+    components = [c if not c.startswith("suite=") else "suite=components" for c in command]
+    subprocess.run(components, capture_output=True, text=True, check=True, timeout=600)
+    copied = {
+        variant: json.loads(
+            (
+                tmp_path / "out" / "components" / variant / "lift_ball" / "seed0" / "result.json"
+            ).read_text()
+        ).get("same_run_as")
+        for variant in ("full", "no_kinematics", "no_graph_no_kinematics")
+    }
+    # the preset's own configuration and DP-EE's are the main cells; only one is trained
+    assert copied == {
+        "full": "main/kstar/lift_ball/seed0",
+        "no_kinematics": None,
+        "no_graph_no_kinematics": "main/dp_ee/lift_ball/seed0",
+    }
