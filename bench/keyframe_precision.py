@@ -1,9 +1,10 @@
 """How precisely trained checkpoints place keyframes on their own training windows.
 
     python bench/keyframe_precision.py CHECKPOINT [CHECKPOINT ...] [--windows 512]
-        [--samplers ddim:1 ddim:10 ddpm:10 ddpm:100]
+        [--samplers ddim:1 ddim:10 ddpm:10 ddpm:100] [--store HELD_OUT.zarr]
 
-For a batch of windows from each checkpoint's training store, the next keyframe sampled by the
+For a batch of windows from each checkpoint's training store (or ``--store``: demonstrations of
+other seeds, for the generalisation gap), the next keyframe sampled by the
 (EMA) policy against its label: position error of each arm (cm, median and p90 over arms x
 windows) and how often the gripper is on the wrong side of 0.5. No simulation: it separates a
 policy that cannot fit its demonstrations from one that fits them and fails in the scene. Needs
@@ -21,12 +22,17 @@ from kstar_rl.modules.action_codec import ENV_ARM_DIM
 from kstar_rl.training import load_checkpoint, load_policy
 
 
-def precision(checkpoint: str, windows: int, samplers: list[tuple[str, int]]) -> list[str]:
+def precision(
+    checkpoint: str, windows: int, samplers: list[tuple[str, int]], store: str | None = None
+) -> list[str]:
     model = load_policy(checkpoint, use_ema=True)
     c = model.config
     torch.manual_seed(0)
     buffer = keyframe_replay_buffer(
-        load_checkpoint(checkpoint)["store"], batch_size=windows, history=c.history, chunk=c.chunk
+        store or load_checkpoint(checkpoint)["store"],
+        batch_size=windows,
+        history=c.history,
+        chunk=c.chunk,
     )
     batch = buffer.sample()
     label = batch["action"][:, 0].unflatten(-1, (-1, ENV_ARM_DIM))
@@ -39,8 +45,8 @@ def precision(checkpoint: str, windows: int, samplers: list[tuple[str, int]]) ->
         error = (sampled[..., :3] - label[..., :3]).norm(dim=-1) * 100
         gripper = ((sampled[..., 7] > 0.5) != (label[..., 7] > 0.5)).float().mean()
         rows.append(
-            f"| {checkpoint} | {c.prediction_type} | {kind} {steps} | {error.median():.2f} "
-            f"| {error.quantile(0.9):.2f} | {gripper:.1%} |"
+            f"| {checkpoint} | {'held out' if store else 'training'} | {kind} {steps} "
+            f"| {error.median():.2f} | {error.quantile(0.9):.2f} | {gripper:.1%} |"
         )
     return rows
 
@@ -49,6 +55,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoints", nargs="+")
     parser.add_argument("--windows", type=int, default=512)
+    parser.add_argument("--store", help="windows from this store instead of the training one")
     parser.add_argument("--samplers", nargs="+", default=["ddim:1", "ddim:10", "ddpm:10"])
     args = parser.parse_args()
     samplers = []
@@ -57,10 +64,11 @@ def main() -> None:
         if not steps.isdigit():
             parser.error(f"a sampler is KIND:STEPS like ddim:10, got {spec!r}")
         samplers.append((kind, int(steps)))
-    print("| checkpoint | prediction | sampler | median (cm) | p90 (cm) | gripper wrong |")
+    print("| checkpoint | windows | sampler | median (cm) | p90 (cm) | gripper wrong |")
     print("|---|---|---|---|---|---|")
     for checkpoint in args.checkpoints:
-        print("\n".join(precision(checkpoint, args.windows, samplers)), flush=True)
+        rows = precision(checkpoint, args.windows, samplers, args.store)
+        print("\n".join(rows), flush=True)
 
 
 if __name__ == "__main__":
