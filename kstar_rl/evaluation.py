@@ -33,7 +33,7 @@ from torchrl.envs.utils import ExplorationType
 from kstar_rl.data.windows import OBSERVATION_KEYS
 from kstar_rl.envs import make_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
-from kstar_rl.envs.tasks import make_task
+from kstar_rl.envs.tasks import check_task_options
 from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.modules.config import SAMPLERS
 from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
@@ -276,7 +276,8 @@ def evaluate(
         raise ValueError(f"collector must be one of {COLLECTORS}, got {collector!r}")
     if sampler is not None and sampler not in SAMPLERS:
         raise ValueError(f"sampler must be one of {SAMPLERS} or None, got {sampler!r}")
-    make_task(task, **(task_options or {}))  # a bad option fails here, not in a worker
+    task_options = dict(task_options or {})
+    check_task_options(task, task_options)  # a bad option fails here, not in a worker
     started = time.perf_counter()
     workers = min(workers, episodes)
     wanted = list(range(first_seed, first_seed + episodes))
@@ -294,7 +295,7 @@ def evaluate(
             [s for s in filmed if s in wanted[w::workers]],
             str(scratch),
             str(log),
-            dict(task_options or {}),
+            task_options,
         )
         for w in range(workers)
     ]

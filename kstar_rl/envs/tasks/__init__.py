@@ -27,9 +27,8 @@ TASKS: dict[str, type[Task]] = {
 }
 
 
-def make_task(name: str, **options) -> Task:
-    """A fresh instance of the named task; ``options`` go to its constructor (e.g.
-    ``make_task("sweep_dustpan", grasp_assist=True)``)."""
+def check_task_options(name: str, options: dict) -> None:
+    """Raise naming the task or option when ``name`` is unknown or takes no such option."""
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; expected one of {sorted(TASKS)}")
     accepted = inspect.signature(TASKS[name]).parameters
@@ -39,4 +38,10 @@ def make_task(name: str, **options) -> Task:
             f"task {name!r} has no option {', '.join(map(repr, unknown))}; "
             f"its options are {sorted(accepted) or 'none'}"
         )
+
+
+def make_task(name: str, **options) -> Task:
+    """A fresh instance of the named task; ``options`` go to its constructor (e.g.
+    ``make_task("sweep_dustpan", grasp_assist=True)``)."""
+    check_task_options(name, options)
     return TASKS[name](**options)
