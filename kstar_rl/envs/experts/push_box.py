@@ -21,7 +21,11 @@ FINGER_HALF_THICKNESS = 0.012  # closed fingers' side face from the TCP along th
 CLEARANCE = 0.05  # hands start this far behind the face
 MAX_STROKES = 8
 MIN_STROKE = 0.04  # a shorter stroke barely loads the servos and the 50 kg box stays put
-APPROACH_HEIGHT = 0.25  # above the table, before lowering behind the box
+# above the table, before lowering behind the box. The left hand's approach pose lies under
+# the right forearm: at 0.25 the two arms' IK configurations interpenetrate on 13 of 20 seeds
+# and 60% of first keyframes end more than 3 cm off (the arms jam), which a policy's millimetre
+# errors turn into a lottery; at 0.15 (2 cm above the box top) 2/20 and 3%.
+APPROACH_HEIGHT = 0.15
 
 
 class PushBoxExpert(Expert):
