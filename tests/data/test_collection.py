@@ -58,13 +58,10 @@ def test_kill_9_loses_no_committed_episode_and_collection_resumes(tmp_path):
     command = [
         sys.executable,
         str(ROOT / "recipes" / "collect_demos.py"),
-        "--tasks",
-        "lift_ball",
-        "--episodes",
-        "40",
-        "--out",
-        str(out),
-        "--quiet",
+        "tasks=[lift_ball]",
+        "episodes=40",
+        f"out={out}",
+        "progress=false",
     ]
     child = subprocess.Popen(
         command,

@@ -1,0 +1,18 @@
+# recipes/collect_demos.py — scripted-expert demonstrations into Zarr stores, one per task
+tasks: [lift_ball, push_box, handover_item_easy, pick_laptop, sweep_dustpan,
+        aloha_handover_item_easy, aloha_lift_plate]
+episodes: 100         # successful episodes per task
+out: data/demos       # each task goes to <out>/<task>.zarr
+workers: 1            # rollout processes
+first_seed: 0         # seeds are tried upward from here (evaluation uses 100000+)
+cameras: []           # e.g. [front, overhead]; none: low-dim observations only
+image_size: 128
+depth: false
+progress: true
+
+hydra:
+  run:
+    dir: ${out}    # hydra's log of the run lands beside the stores
+  output_subdir: null
+  job:
+    chdir: false
