@@ -63,6 +63,16 @@ def replicas_agree(module: torch.nn.Module, context: DistributedContext) -> bool
     return all(torch.equal(g, gathered[0]) for g in gathered)
 
 
+def mean_over_ranks(values: torch.Tensor, context: DistributedContext) -> torch.Tensor:
+    """The mean of ``values`` over the ranks (collective; ``values`` itself when not
+    distributed): what a logger should show of per-rank losses."""
+    if not context.enabled:
+        return values
+    total = values.detach().clone()
+    dist.all_reduce(total, op=dist.ReduceOp.SUM)
+    return total / context.world_size
+
+
 def gather_objects(value, context: DistributedContext) -> list:
     """``value`` from every rank, in rank order (one element when not distributed)."""
     if not context.enabled:

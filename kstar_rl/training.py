@@ -26,11 +26,17 @@ from tqdm import tqdm
 
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.data.statistics import as_tensors
-from kstar_rl.distributed import gather_objects, init_distributed, replicas_agree
+from kstar_rl.distributed import (
+    gather_objects,
+    init_distributed,
+    mean_over_ranks,
+    replicas_agree,
+)
 from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, VisionConfig, make_ema
 
 CHECKPOINT_FORMAT = 1
+LOGGED = ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse")  # per log_every
 
 
 @dataclass
@@ -122,8 +128,9 @@ def train(settings: TrainSettings) -> dict:
 
     Under ``torchrun`` (see `kstar_rl.distributed`) every rank trains a `DistributedDataParallel`
     replica on its own shard of the store's episodes with ``batch_size`` windows per rank; rank
-    0 writes the checkpoints and logs and runs the evaluations, and the replicas' weights are
-    compared at every checkpoint (a mismatch stops the run).
+    0 writes the checkpoints and logs (losses averaged over the ranks) and runs the
+    evaluations, and the replicas' weights are compared at every checkpoint (a mismatch stops
+    the run).
     """
     context = init_distributed()
     out = Path(settings.out_dir)
@@ -239,10 +246,12 @@ def train(settings: TrainSettings) -> dict:
         history.append((step, value))
         bar.update(1)
         if step % settings.log_every == 0 or step == settings.steps:
-            bar.set_postfix(loss=f"{value:.4f}", lr=f"{schedule.get_last_lr()[0]:.1e}")
+            # every rank takes part; the logs show the mean over the ranks' shards
+            logged = mean_over_ranks(torch.stack([losses[k].detach() for k in LOGGED]), context)
+            bar.set_postfix(loss=f"{logged[:2].sum():.4f}", lr=f"{schedule.get_last_lr()[0]:.1e}")
             if logger is not None:
-                for key in ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse"):
-                    logger.log_scalar(key, losses[key].item(), step=step)
+                for key, mean in zip(LOGGED, logged.tolist(), strict=True):
+                    logger.log_scalar(key, mean, step=step)
                 logger.log_scalar("lr", schedule.get_last_lr()[0], step=step)
         if settings.eval_every and step % settings.eval_every == 0 and context.is_main:
             # the EMA copy, sampled with seeded noise: the training RNG stream is untouched

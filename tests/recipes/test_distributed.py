@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from kstar_rl.data.collection import CollectionConfig, collect
-from kstar_rl.distributed import fingerprint
+from kstar_rl.distributed import DistributedContext, fingerprint, mean_over_ranks
 from kstar_rl.training import TrainSettings, load_checkpoint, load_policy, train
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -80,3 +80,22 @@ def test_a_distributed_run_resumes_only_with_its_world_size(store, tmp_path):
                 model={"denoiser_hidden": 32},
             )
         )
+
+
+def _mean_on_rank(rank: int, init_file: str, results) -> None:
+    torch.distributed.init_process_group(
+        "gloo", init_method=f"file://{init_file}", rank=rank, world_size=2
+    )
+    context = DistributedContext(rank, 2)
+    losses = torch.tensor([1.0 + rank, 10.0 * (1 + rank)])  # rank 0: [1, 10]; rank 1: [2, 20]
+    results[rank] = mean_over_ranks(losses, context).tolist()
+    torch.distributed.destroy_process_group()
+
+
+def test_logged_losses_are_the_mean_over_ranks(tmp_path):
+    results = torch.multiprocessing.Manager().dict()
+    torch.multiprocessing.spawn(
+        _mean_on_rank, args=(str(tmp_path / "init"), results), nprocs=2, join=True
+    )
+    assert dict(results) == {0: [1.5, 15.0], 1: [1.5, 15.0]}
+    assert mean_over_ranks(torch.tensor([3.0]), DistributedContext()).tolist() == [3.0]
