@@ -267,8 +267,9 @@ def evaluate(
 
     Worker ``w`` takes seeds ``first_seed + w``, ``+ workers``, ...; episodes past the wanted
     seeds are dropped. The first ``video_episodes`` seeds are filmed as GIFs in ``out_dir``
-    (none without it). With deterministic sampling the actor's noise is drawn per batch, so a
-    result is reproducible for a given worker count.
+    (none without it). With deterministic sampling every row draws its own seeded noise
+    (`KStarActor`), so the actions, and the result, do not depend on the worker count (up to
+    float rounding in batched layers).
     """
     if episodes < 1 or workers < 1:
         raise ValueError(f"episodes and workers must be >= 1, got {episodes}, {workers}")

@@ -7,8 +7,10 @@ position, (w, x, y, z) quaternion, gripper, unnormalised: what the env takes), t
 ``predicted_joint_pos`` ``[*batch, m, n_joints]`` (usable as the IK posture seed).
 
 Sampling starts from Gaussian noise. Under ``set_exploration_type(DETERMINISTIC)`` (or
-``MODE``) the noise comes from a generator seeded with ``seed`` at every call, so the same
-observation gives the same action; under ``RANDOM`` it is fresh.
+``MODE``) every row's noise comes from its own generator seeded with ``seed`` at every call, so
+the same observation gives the same action, in a batch or alone: an evaluation over several
+envs (`ParallelEnv` workers) samples what one env at a time would. Under ``RANDOM`` the noise
+is fresh.
 """
 
 from __future__ import annotations
@@ -49,11 +51,12 @@ class KStarActor(TensorDictModuleBase):
         batch = tensordict.batch_size
         observation = tensordict.get("observation")
         flat = observation.reshape(-1) if len(batch) else observation.unsqueeze(0)
-        generator = None
+        generators = None
         if exploration_type() in DETERMINISTIC_TYPES:
             device = next(self.model.parameters()).device
-            generator = torch.Generator(device).manual_seed(self.seed)
-        chunk, joints = self.model.sample(flat, self.steps, self.sampler, generator)
+            rows = flat.shape[0]
+            generators = [torch.Generator(device).manual_seed(self.seed) for _ in range(rows)]
+        chunk, joints = self.model.sample(flat, self.steps, self.sampler, generators)
         chunk = chunk.reshape(*batch, *chunk.shape[1:])
         tensordict.set("action_chunk", chunk)
         tensordict.set("action", chunk[..., 0, :])

@@ -13,6 +13,7 @@ from collections.abc import Callable
 
 import torch
 from diffusers import DDIMScheduler, DDPMScheduler
+from diffusers.utils.torch_utils import randn_tensor
 
 SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler}
 
@@ -69,13 +70,14 @@ class ChunkDiffusion:
         shape: tuple[int, ...],
         kind: str,
         steps: int,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | list[torch.Generator] | None = None,
         device: torch.device | str = "cpu",
     ) -> torch.Tensor:
         """Run the reverse chain; ``denoise(x, k)`` predicts the noise (or the clean chunk) at
-        the k-th timestep of ``self.timesteps(kind, steps)``."""
+        the k-th timestep of ``self.timesteps(kind, steps)``. ``generator`` may be one per row
+        (diffusers' convention): each row's noise is then independent of the others'."""
         scheduler = self.sampler(kind, steps)
-        x = torch.randn(shape, generator=generator, device=device)
+        x = randn_tensor(shape, generator=generator, device=torch.device(device))
         for k, t in enumerate(scheduler.timesteps):
             output = denoise(x, k)
             if kind == "ddim":

@@ -300,9 +300,10 @@ class KStarDiffuser(nn.Module):
         observation: TensorDictBase,
         steps: int | None = None,
         sampler: str | None = None,
-        generator: torch.Generator | None = None,
+        generator: torch.Generator | list[torch.Generator] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
-        """-> (env keyframe actions ``[B, m, 8 * arms]``, predicted joints or None)."""
+        """-> (env keyframe actions ``[B, m, 8 * arms]``, predicted joints or None);
+        ``generator``: one, or one per row."""
         c = self.config
         kind, steps = sampler or c.sampler, steps or c.inference_steps
         conditioning = self.condition(observation)

@@ -65,3 +65,17 @@ def test_deterministic_exploration_repeats_and_random_differs():
         third = actor(observation.clone())["action"]
         fourth = actor(observation.clone())["action"]
     assert not torch.allclose(third, fourth)
+
+
+@pytest.mark.parametrize("sampler", ["ddim", "ddpm"])
+def test_deterministic_rows_sample_as_they_would_alone(sampler):
+    """Evaluation over several envs must not depend on how many are batched together."""
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu()).eval()
+    observation = policy_batch(batch=3, seed=1).select("observation")
+    actor = KStarActor(model, steps=4, sampler=sampler)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        batched = actor(observation.clone())["action_chunk"]
+        alone = torch.cat([actor(observation[i : i + 1].clone())["action_chunk"] for i in range(3)])
+    torch.testing.assert_close(batched, alone, rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(batched[0], batched[1])  # the rows' observations differ
