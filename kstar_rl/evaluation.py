@@ -33,6 +33,7 @@ from torchrl.envs.utils import ExplorationType
 from kstar_rl.data.windows import OBSERVATION_KEYS
 from kstar_rl.envs import make_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
+from kstar_rl.envs.ik_posture import IKPostureInAction
 from kstar_rl.envs.tasks import check_task_options
 from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.modules.config import SAMPLERS
@@ -135,12 +136,15 @@ def _worker_env(
     out_dir: str,
     log: str,
     task_options: dict | None = None,
+    ik_posture: bool = False,
 ) -> TransformedEnv:
-    """One evaluation worker's env: its share of the seeds, errors caught, some episodes filmed.
+    """One evaluation worker's env: its share of the seeds, errors caught, some episodes filmed
+    (and with ``ik_posture`` an action that carries the IK posture: `IKPostureInAction`).
 
     Module level (and called through `functools.partial`) so that worker processes can pickle it.
     """
-    wrappers = [partial(SeedSchedule, seeds=seeds), partial(EpisodeErrors, log=log)]
+    wrappers = [IKPostureInAction] if ik_posture else []
+    wrappers += [partial(SeedSchedule, seeds=seeds), partial(EpisodeErrors, log=log)]
     if film:
         wrappers.append(partial(FilmEpisodes, seeds=film, out_dir=out_dir, prefix=task))
     return policy_env(
@@ -158,7 +162,7 @@ class FailSafeActor(TensorDictModuleBase):
         self.actor = actor
         self.log = str(log)
         self.in_keys, self.out_keys = actor.in_keys, actor.out_keys
-        self.action_dim = actor.model.codec.env_dim
+        self.action_dim = actor.action_dim
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         try:
@@ -259,11 +263,14 @@ def evaluate(
     collector: str = "sync",
     sampler: str | None = None,
     task_options: dict | None = None,
+    ik_posture: bool = False,
 ) -> EvaluationReport:
     """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
     through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
     ``sampler`` ("ddpm" or "ddim") override the model's sampling configuration;
-    ``task_options`` go to the task's constructor (`make_task`).
+    ``task_options`` go to the task's constructor (`make_task`). ``ik_posture``: the
+    controller's IK is seeded and softly pulled toward the joint head's predicted angles
+    (`IKPostureInAction`; no effect for a policy without the kinematic module).
 
     Worker ``w`` takes seeds ``first_seed + w``, ``+ workers``, ...; episodes past the wanted
     seeds are dropped. The first ``video_episodes`` seeds are filmed as GIFs in ``out_dir``
@@ -297,10 +304,12 @@ def evaluate(
             str(scratch),
             str(log),
             task_options,
+            ik_posture,
         )
         for w in range(workers)
     ]
-    actor = FailSafeActor(KStarActor(model.eval(), steps=steps, sampler=sampler), log)
+    policy = KStarActor(model.eval(), steps=steps, sampler=sampler, posture_in_action=ik_posture)
+    actor = FailSafeActor(policy, log)
     ledger = _EpisodeLedger(set(wanted))
     runner = make_collector(actor, env_fns, collector)
     try:

@@ -47,6 +47,7 @@ def main(cfg: DictConfig) -> None:
             collector=cfg.collector,
             sampler=cfg.sampler,
             task_options=OmegaConf.to_container(cfg.task_options),
+            ik_posture=cfg.ik_posture,
         )
     print(report.table())
     print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")

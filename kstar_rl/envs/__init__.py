@@ -6,6 +6,7 @@ Importing this package registers every task with gymnasium (``kstar_rl/LiftBall-
 from kstar_rl.envs.cameras import CameraConfig
 from kstar_rl.envs.controller import ControllerConfig, KeyframeController
 from kstar_rl.envs.env import BimanualEnv
+from kstar_rl.envs.ik_posture import IKPostureInAction
 from kstar_rl.envs.registration import env_id, register_all
 from kstar_rl.envs.task import Task, TaskFrame
 from kstar_rl.envs.tasks import TASKS, make_task
@@ -18,6 +19,7 @@ __all__ = [
     "BimanualEnv",
     "CameraConfig",
     "ControllerConfig",
+    "IKPostureInAction",
     "KeyframeController",
     "Task",
     "TaskFrame",

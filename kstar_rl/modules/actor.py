@@ -30,6 +30,8 @@ class KStarActor(TensorDictModuleBase):
     model: the `KStarDiffuser` (or its EMA copy's ``module``).
     steps, sampler: inference steps and scheduler (default: the model's config).
     seed: the noise seed of deterministic sampling.
+    posture_in_action: append the joint head's angles for the next keyframe to ``action``
+        (NaN without the kinematic module), for envs wrapped in `IKPostureInAction`.
     """
 
     def __init__(
@@ -38,10 +40,12 @@ class KStarActor(TensorDictModuleBase):
         steps: int | None = None,
         sampler: str | None = None,
         seed: int = 0,
+        posture_in_action: bool = False,
     ):
         super().__init__()
         self.model = model
         self.steps, self.sampler, self.seed = steps, sampler, seed
+        self.posture_in_action = posture_in_action
         self.in_keys = [("observation", k) for k in model.required_keys()]
         self.out_keys = ["action", "action_chunk"]
         if model.config.use_kinematics:
@@ -59,7 +63,23 @@ class KStarActor(TensorDictModuleBase):
         chunk, joints = self.model.sample(flat, self.steps, self.sampler, generators)
         chunk = chunk.reshape(*batch, *chunk.shape[1:])
         tensordict.set("action_chunk", chunk)
-        tensordict.set("action", chunk[..., 0, :])
+        action = chunk[..., 0, :]
         if joints is not None:
-            tensordict.set("predicted_joint_pos", joints.reshape(*batch, *joints.shape[1:]))
+            joints = joints.reshape(*batch, *joints.shape[1:])
+            tensordict.set("predicted_joint_pos", joints)
+        if self.posture_in_action:
+            n_joints = self.model.robot.n_joints
+            posture = (
+                joints[..., 0, :]
+                if joints is not None
+                else action.new_full((*batch, n_joints), float("nan"))
+            )
+            action = torch.cat([action, posture], dim=-1)
+        tensordict.set("action", action)
         return tensordict
+
+    @property
+    def action_dim(self) -> int:
+        """Size of ``action``: the env keyframe, plus the posture with ``posture_in_action``."""
+        extra = self.model.robot.n_joints if self.posture_in_action else 0
+        return self.model.codec.env_dim + extra

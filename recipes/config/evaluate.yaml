@@ -6,6 +6,7 @@ episodes: 20
 first_seed: 100000
 steps: null           # sampling steps (default: the model's config)
 sampler: null         # ddpm or ddim (default: the model's config)
+ik_posture: false     # seed the controller's IK with the joint head's predicted angles
 video_episodes: 2
 ema: true
 workers: 1            # envs stepped in parallel (ParallelEnv workers or collector processes)
