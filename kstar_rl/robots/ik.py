@@ -224,6 +224,13 @@ class BimanualIK:
             q0 = np.clip(start, lo, hi) if attempt == 0 else rng.uniform(lo, hi)
             q, ok, pe, oe, its = self._iterate(arm, names, q0, target)
             total += its
+            if not ok and posture is not None:
+                # the pull trades a little TCP error for posture, which can leave a reachable
+                # target just outside the tolerance: finish from there without it
+                posture_task.configure(f"{arm}_posture", "soft", 0.0)
+                q, ok, pe, oe, its = self._iterate(arm, names, q, target)
+                total += its
+                posture_task.configure(f"{arm}_posture", "soft", cfg.posture_weight)
             if best is None or pe + oe < best[2] + best[3]:
                 best = (q, ok, pe, oe)
             if ok:

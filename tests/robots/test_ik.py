@@ -106,6 +106,21 @@ def test_posture_pulls_redundant_panda(panda, solvers):
     assert abs(pulled.joints[2] - 0.6) < abs(plain.joints[2] - 0.6)
 
 
+def test_a_posture_off_the_solutions_still_reaches_the_target(panda, solvers):
+    """A predicted posture is only near a solution; its pull must not cost the tolerance."""
+    ik = ik_for(panda, solvers)
+    targets = fk_targets(panda, 10, seed=11)
+    rng = np.random.default_rng(0)
+    lo, hi = panda.joint_limits.T
+    failed = []
+    for k, target in enumerate(targets):
+        posture = np.clip(panda.home + rng.normal(0.0, 0.5, panda.n_joints), lo, hi)
+        result = ik.solve(target, panda.home, seed=posture, posture=posture)
+        if not result.all_success:
+            failed.append((k, result.position_error.round(4).tolist()))
+    assert not failed, failed
+
+
 def test_deterministic(panda):
     targets = fk_targets(panda, 20, seed=5)
     a = [BimanualIK(panda).solve(t, panda.home).joints for t in targets]
