@@ -36,7 +36,8 @@ from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, VisionConfig, make_ema
 
 CHECKPOINT_FORMAT = 1
-LOGGED = ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse")  # per log_every
+# logged every log_every steps; the first two are the loss terms, whose sum is trained
+LOGGED = ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse")
 
 
 @dataclass

@@ -211,11 +211,13 @@ class BimanualIK:
         lo, hi = self._lower[sl], self._upper[sl]
         self._frame_tasks[arm].T_world_frame = target
         posture_task = self._posture_tasks[arm]
+
+        def pull(weight: float) -> None:
+            posture_task.configure(f"{arm}_posture", "soft", weight)
+
         if posture is not None:
             posture_task.set_joints(dict(zip(names, map(float, posture[sl]), strict=True)))
-            posture_task.configure(f"{arm}_posture", "soft", cfg.posture_weight)
-        else:
-            posture_task.configure(f"{arm}_posture", "soft", 0.0)
+        pull(cfg.posture_weight if posture is not None else 0.0)
         best = None
         total = 0
         # A fresh generator per solve: the result depends on the inputs only, not on history.
@@ -227,10 +229,10 @@ class BimanualIK:
             if not ok and posture is not None:
                 # the pull trades a little TCP error for posture, which can leave a reachable
                 # target just outside the tolerance: finish from there without it
-                posture_task.configure(f"{arm}_posture", "soft", 0.0)
+                pull(0.0)
                 q, ok, pe, oe, its = self._iterate(arm, names, q, target)
                 total += its
-                posture_task.configure(f"{arm}_posture", "soft", cfg.posture_weight)
+                pull(cfg.posture_weight)
             if best is None or pe + oe < best[2] + best[3]:
                 best = (q, ok, pe, oe)
             if ok:
