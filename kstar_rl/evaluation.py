@@ -53,6 +53,49 @@ def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def mean_gap_interval(
+    first: Sequence[Sequence[Sequence[bool]]],
+    second: Sequence[Sequence[Sequence[bool]]],
+    draws: int = 10_000,
+    seed: int = 0,
+) -> tuple[float, float, float]:
+    """Mean over tasks of ``first``'s success minus ``second``'s, with a 95% interval.
+
+    Each argument holds, per task, per training seed, the episodes' outcomes. The interval is
+    a two-level bootstrap: training seeds are resampled, then each drawn seed's episodes, so
+    that it carries both the spread between training runs and the evaluation's own noise (a
+    Wilson interval per cell only has the latter).
+    """
+    if len(first) != len(second) or not first:
+        raise ValueError(
+            f"first and second need outcomes for the same tasks, got {len(first)} and "
+            f"{len(second)} tasks"
+        )
+    rng = np.random.default_rng(seed)
+
+    def draw(seeds: Sequence[Sequence[bool]]) -> np.ndarray:
+        """[draws] bootstrap means of one policy on one task."""
+        if not seeds or not all(len(s) for s in seeds):
+            raise ValueError("every task needs at least one seed with at least one episode")
+        runs = [np.asarray(s, dtype=float) for s in seeds]
+        picked = rng.integers(len(runs), size=(draws, len(runs)))
+        means = np.zeros(draws)
+        for slot in range(len(runs)):  # each drawn seed gets its own resample of episodes
+            for k, outcomes in enumerate(runs):
+                rows = np.flatnonzero(picked[:, slot] == k)
+                episodes = rng.integers(len(outcomes), size=(len(rows), len(outcomes)))
+                means[rows] += outcomes[episodes].mean(1)
+        return means / len(runs)
+
+    def observed(seeds: Sequence[Sequence[bool]]) -> float:
+        return float(np.mean([np.mean(s) for s in seeds]))
+
+    gaps = np.mean([draw(a) - draw(b) for a, b in zip(first, second, strict=True)], axis=0)
+    gap = float(np.mean([observed(a) - observed(b) for a, b in zip(first, second, strict=True)]))
+    low, high = np.quantile(gaps, [0.025, 0.975])
+    return gap, float(low), float(high)
+
+
 @dataclass
 class EpisodeResult:
     seed: int

@@ -9,8 +9,9 @@ Suites (recipes/config/reproduce.yaml): ``main`` (KStar vs DP-EE per task), ``de
 (full / without kinematics / without graph and kinematics), ``all``. Each cell x seed trains
 with `kstar_rl.training.train` (periodic evaluation on, for the success-vs-step curve) and is
 evaluated on ``episodes`` seeded episodes. Finished cells are kept: a rerun resumes where it
-stopped. Writes ``<out>/results.json``, ``<out>/results.md`` (our table beside the paper's
-numbers, method.md §6) and PNG plots.
+stopped, and a rerun with more ``episodes`` evaluates finished cells again without retraining.
+Writes ``<out>/results.json``, ``<out>/results.md`` (our table beside the paper's numbers,
+method.md §6, and KStar's mean gap over DP-EE with a bootstrap interval) and PNG plots.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import numpy as np
 from omegaconf import DictConfig
 
 from kstar_rl.data.collection import CollectionConfig, collect
-from kstar_rl.evaluation import evaluate
+from kstar_rl.evaluation import evaluate, mean_gap_interval
 from kstar_rl.modules import KStarConfig
 from kstar_rl.training import TrainSettings, load_policy, train
 
@@ -112,15 +113,23 @@ def run_cell(
 ) -> dict:
     """Train and evaluate one cell, or reuse its result: its own when it finished before, or
     a twin's (`finished_twin`, recorded as ``same_run_as``) since CPU training is
-    deterministic."""
+    deterministic. A finished cell evaluated on fewer than ``episodes`` is evaluated again
+    (`reevaluate`), not retrained."""
     folder = cell_folder(out, suite, variant, task, seed)
     result_file = folder / "result.json"
     if result_file.exists():
-        return json.loads(result_file.read_text())
+        result = json.loads(result_file.read_text())
+        if result["episodes"] >= cfg.episodes:
+            return result
+        if not result.get("same_run_as"):
+            return reevaluate(cfg, folder, result)
     twin = finished_twin(cfg, run_identity(cfg, task, overrides, seed), out)
     if twin is not None:
         result = json.loads(twin.read_text())
         origin = result.get("same_run_as") or str(twin.parent.relative_to(out))
+        if result["episodes"] < cfg.episodes:
+            origin_file = out / origin / "result.json"
+            result = reevaluate(cfg, origin_file.parent, json.loads(origin_file.read_text()))
         result.update(suite=suite, variant=variant, same_run_as=origin)
         folder.mkdir(parents=True, exist_ok=True)
         result_file.write_text(json.dumps(result, indent=1))
@@ -144,11 +153,8 @@ def run_cell(
         model=dict(overrides),
     )
     trained = train(settings)
-    report = evaluate(
-        load_policy(trained["checkpoint"]), task, cfg.episodes, video_episodes=0, out_dir=folder
-    )
     result = {
-        **report.summary(),
+        **evaluation(cfg, task, Path(trained["checkpoint"]), folder),
         "suite": suite,
         "variant": variant,
         "seed": seed,
@@ -160,6 +166,30 @@ def run_cell(
     return result
 
 
+def evaluation(cfg: DictConfig, task: str, checkpoint: Path, folder: Path) -> dict:
+    """The summary of a checkpoint on ``cfg.episodes`` seeded episodes, with each episode's
+    outcome (for the bootstrap interval of the gap between policies)."""
+    report = evaluate(
+        load_policy(checkpoint),
+        task,
+        cfg.episodes,
+        video_episodes=0,
+        out_dir=folder,
+        workers=cfg.workers,
+    )
+    return {**report.summary(), "outcomes": [e.success for e in report.episodes]}
+
+
+def reevaluate(cfg: DictConfig, folder: Path, result: dict) -> dict:
+    """A finished cell evaluated on more episodes than before, without retraining; the seeds
+    run from the same first seed, so the earlier episodes are the first of the new ones."""
+    earlier = {k: result[k] for k in ("episodes", "success_rate", "success_ci95")}
+    result = {**result, **evaluation(cfg, result["task"], folder / "final.pt", folder)}
+    result["earlier_evaluations"] = [*result.get("earlier_evaluations", []), earlier]
+    (folder / "result.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
 def aggregate(results: list[dict]) -> dict:
     """(suite, variant, task) -> mean and std of success over seeds."""
     table: dict = {}
@@ -168,7 +198,7 @@ def aggregate(results: list[dict]) -> dict:
     return {k: (100 * float(np.mean(v)), 100 * float(np.std(v)), len(v)) for k, v in table.items()}
 
 
-def markdown(summary: dict, cfg: DictConfig, command_line: list[str]) -> str:
+def markdown(summary: dict, results: list[dict], cfg: DictConfig, command_line: list[str]) -> str:
     lines = [
         "# Reproduction at CPU scale",
         "",
@@ -201,7 +231,28 @@ def markdown(summary: dict, cfg: DictConfig, command_line: list[str]) -> str:
             mean_text = f"{np.mean(means):.1f}" if means else "not run"
             lines.append(f"| {variant} | " + " | ".join(row) + f" | {mean_text} | {paper_text} |")
         lines.append("")
+        if suite == "main":
+            lines += gap_lines(results, tasks)
     return "\n".join(lines)
+
+
+def gap_lines(results: list[dict], tasks: list[str]) -> list[str]:
+    """KStar's mean success minus DP-EE's over the tasks, with its bootstrap interval; empty
+    while a main cell lacks per-episode outcomes (cells run before they were recorded)."""
+    outcomes: dict = {}
+    for r in results:
+        if r["suite"] == "main":
+            outcomes.setdefault((r["variant"], r["task"]), []).append(r.get("outcomes"))
+    per_policy = [[outcomes.get((v, t), []) for t in tasks] for v in ("kstar", "dp_ee")]
+    if not all(runs and all(runs) for policy in per_policy for runs in policy):
+        return []
+    gap, low, high = mean_gap_interval(*per_policy)
+    return [
+        f"KStar minus DP-EE, mean over {len(tasks)} tasks: {100 * gap:+.1f} points (95% "
+        f"interval {100 * low:+.1f} to {100 * high:+.1f}; bootstrap over training seeds, "
+        "then episodes).",
+        "",
+    ]
 
 
 def _save(fig, path: Path) -> Path:
@@ -265,7 +316,7 @@ def main(cfg: DictConfig) -> None:
             )
     summary = aggregate(results)
     (out / "results.json").write_text(json.dumps(results, indent=1))
-    (out / "results.md").write_text(markdown(summary, cfg, command_line))
+    (out / "results.md").write_text(markdown(summary, results, cfg, command_line))
     for path in plots(results, summary, out):
         print(f"plot: {path}")
     print(f"table: {out / 'results.md'}")

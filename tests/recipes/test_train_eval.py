@@ -211,6 +211,7 @@ def test_reproduce_at_tiny_scale(tmp_path):
     assert "main       kstar" in printed and "main       dp_ee" in printed
     table = (tmp_path / "out" / "results.md").read_text()
     assert "| kstar |" in table and "| dp_ee |" in table and "lift_ball 98.7" in table
+    assert "KStar minus DP-EE, mean over 1 tasks" in table
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     assert {r["variant"] for r in results} == {"kstar", "dp_ee"}
     assert [s for s, _ in results[0]["evaluations"]] == [4]
@@ -234,3 +235,22 @@ def test_reproduce_at_tiny_scale(tmp_path):
         "no_kinematics": None,
         "no_graph_no_kinematics": "main/dp_ee/lift_ball/seed0",
     }
+    # more evaluation episodes: the finished cells are evaluated again, not retrained
+    checkpoint = tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed0" / "final.pt"
+    trained_at = checkpoint.stat().st_mtime_ns
+    more = [c if not c.startswith("episodes=") else "episodes=2" for c in components]
+    printed = subprocess.run(more, capture_output=True, text=True, check=True, timeout=600).stdout
+    assert printed.count("(2 episodes)") == 3
+    assert checkpoint.stat().st_mtime_ns == trained_at
+    full = json.loads(
+        (
+            tmp_path / "out" / "components" / "full" / "lift_ball" / "seed0" / "result.json"
+        ).read_text()
+    )
+    origin = json.loads((checkpoint.parent / "result.json").read_text())
+    assert full["same_run_as"] == "main/kstar/lift_ball/seed0"
+    assert full["outcomes"] == origin["outcomes"] and len(origin["outcomes"]) == 2
+    assert origin["outcomes"][0] == results[0]["outcomes"][0]  # the same first seed
+    assert origin["earlier_evaluations"] == [
+        {k: results[0][k] for k in ("episodes", "success_rate", "success_ci95")}
+    ]
