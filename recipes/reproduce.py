@@ -127,9 +127,11 @@ def run_cell(
     if twin is not None:
         result = json.loads(twin.read_text())
         origin = result.get("same_run_as") or str(twin.parent.relative_to(out))
-        if result["episodes"] < cfg.episodes:
+        if result["episodes"] < cfg.episodes:  # a copy: the trained cell may be ahead of it
             origin_file = out / origin / "result.json"
-            result = reevaluate(cfg, origin_file.parent, json.loads(origin_file.read_text()))
+            result = json.loads(origin_file.read_text())
+            if result["episodes"] < cfg.episodes:
+                result = reevaluate(cfg, origin_file.parent, result)
         result.update(suite=suite, variant=variant, same_run_as=origin)
         folder.mkdir(parents=True, exist_ok=True)
         result_file.write_text(json.dumps(result, indent=1))
