@@ -125,13 +125,13 @@ def run_cell(
             return reevaluate(cfg, folder, result)
     twin = finished_twin(cfg, run_identity(cfg, task, overrides, seed), out)
     if twin is not None:
-        result = json.loads(twin.read_text())
-        origin = result.get("same_run_as") or str(twin.parent.relative_to(out))
-        if result["episodes"] < cfg.episodes:  # a copy: the trained cell may be ahead of it
-            origin_file = out / origin / "result.json"
-            result = json.loads(origin_file.read_text())
-            if result["episodes"] < cfg.episodes:
-                result = reevaluate(cfg, origin_file.parent, result)
+        origin = json.loads(twin.read_text()).get("same_run_as") or str(
+            twin.parent.relative_to(out)
+        )
+        trained = out / origin  # the cell that trained: its result is never behind a copy's
+        result = json.loads((trained / "result.json").read_text())
+        if result["episodes"] < cfg.episodes:
+            result = reevaluate(cfg, trained, result)
         result.update(suite=suite, variant=variant, same_run_as=origin)
         folder.mkdir(parents=True, exist_ok=True)
         result_file.write_text(json.dumps(result, indent=1))
