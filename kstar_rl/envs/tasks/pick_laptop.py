@@ -5,7 +5,9 @@ hinge along the back edge) lies on a 12 kg holder block 0.4 x 0.3 x 0.1 with the
 flush. Centred, it leaves the block no edge to get fingers under: one arm first pushes it
 sideways (non-prehensile) until an edge overhangs, the other grasps that edge (prehensile) and
 lifts. Success: the lid's centre 1.2 cm or more above its resting height (RLBench's threshold
-relative to the rest height), so a laptop tilted up off the block counts as lifted.
+relative to the rest height), so a laptop tilted up off the block counts as lifted, and the
+base's centre 1.2 cm above its own, so that a lid flicked open (5.7 degrees lift its centre by
+1.2 cm) on a laptop still lying on the block does not.
 
 Randomisation: the task origin on the table and a yaw in ±10 degrees (RLBench: ±180). Turned
 further, the front corner the left hand takes swings towards the left arm's base, where its
@@ -82,6 +84,7 @@ class PickLaptop(Task):
     def bind(self, model):
         super().bind(model)
         self._lid_geom = model.geom("laptop_lid").id
+        self._base_geom = model.geom("laptop_base").id
         self._hinge_qpos = model.jnt_qposadr[model.joint("laptop_hinge").id]
 
     def place(self, model, data, rng):
@@ -97,6 +100,9 @@ class PickLaptop(Task):
         )
         data.qpos[self._hinge_qpos] = 0.0
         self.rest_height = self.table_height + top + 2 * BASE_HALF[2] + LID_HALF[2]
+        self.base_rest_height = self.table_height + top + BASE_HALF[2]
 
     def success(self, model, data):
-        return bool(data.geom_xpos[self._lid_geom, 2] >= self.rest_height + LIFT_THRESHOLD)
+        lid = data.geom_xpos[self._lid_geom, 2] >= self.rest_height + LIFT_THRESHOLD
+        base = data.geom_xpos[self._base_geom, 2] >= self.base_rest_height + LIFT_THRESHOLD
+        return bool(lid and base)
