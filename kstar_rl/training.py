@@ -60,6 +60,7 @@ class TrainSettings:
     stop_after: int | None = None  # end this run after so many steps (time-boxed jobs)
     progress: bool = True
     action_source: str = "command"  # labels: keyframes as sent, or "measured" TCP poses
+    anchor_last: bool = False  # train on each episode's final state too, holding it
     model: dict[str, Any] = field(default_factory=dict)  # KStarConfig.cpu(**model)
 
     def model_config(self, store: ZarrStorage) -> KStarConfig:
@@ -158,6 +159,7 @@ def train(settings: TrainSettings) -> dict:
         chunk=config.chunk,
         shard=shard,
         action_source=settings.action_source,
+        anchor_last=settings.anchor_last,
     )
     step, history, evaluations = 0, [], []
     resume = settings.resume

@@ -152,6 +152,7 @@ def run_cell(
         progress=cfg.progress,
         eval_every=cfg.eval_every,
         eval_episodes=cfg.eval_episodes,
+        anchor_last=cfg.anchor_last,
         model=dict(overrides),
     )
     trained = train(settings)
@@ -162,6 +163,7 @@ def run_cell(
         "seed": seed,
         "demos": demos,
         "steps": cfg.steps,
+        "anchor_last": cfg.anchor_last,
         "evaluations": trained["evaluations"],
     }
     result_file.write_text(json.dumps(result, indent=1))

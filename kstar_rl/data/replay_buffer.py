@@ -30,6 +30,7 @@ def keyframe_replay_buffer(
     prefetch: int | None = None,
     shard: tuple[int, int] = (0, 1),
     action_source: str = "command",
+    anchor_last: bool = False,
 ) -> TensorDictReplayBuffer:
     """A replay buffer whose ``sample()`` is a batch of keyframe windows.
 
@@ -38,7 +39,8 @@ def keyframe_replay_buffer(
     ``transforms`` run after the window is shaped (normalisation, graph features ...).
     ``shard=(rank, world_size)`` samples only that rank's episodes (`KeyframeWindowSampler`).
     ``action_source``: ``"command"`` (the keyframes the expert sent) or ``"measured"`` (the TCP
-    poses reached), see `kstar_rl.data.windows`.
+    poses reached), see `kstar_rl.data.windows`. ``anchor_last``: the last keyframe of each
+    episode is an anchor too, whose targets hold it (`KeyframeWindowSampler`).
     """
     if not isinstance(storage, ZarrStorage):
         storage = ZarrStorage(storage, mode="r", cache=cache)
@@ -46,7 +48,11 @@ def keyframe_replay_buffer(
     return TensorDictReplayBuffer(
         storage=storage,
         sampler=KeyframeWindowSampler(
-            history, chunk, shard, COMMAND_LAG if action_source == "command" else None
+            history,
+            chunk,
+            shard,
+            COMMAND_LAG if action_source == "command" else None,
+            anchor_last=anchor_last,
         ),
         writer=writer,
         transform=Compose(

@@ -4,7 +4,11 @@ A training sample is anchored at a keyframe observation (the episode's first fra
 keyframe 0): the observations of the anchor and of its ``history`` previous keyframes, and as
 targets the next ``chunk`` keyframes' actions and joint angles. At episode edges the window
 repeats the first keyframe (history) or the last one (targets), the way ``CatFrames`` pads,
-and says so in ``history_is_pad`` / ``action_is_pad``.
+and says so in ``history_is_pad`` / ``action_is_pad``. With ``anchor_last`` the episode's last
+keyframe is an anchor too, and its targets are that keyframe itself, not padding: the
+demonstration ends holding its last command, which a task that scores a hold (aloha_lift_plate
+keeps the plate up for 3 s) needs the policy to learn; without it the final state is never
+seen as an observation.
 
 `KeyframeWindowSampler` returns ``[B, history + 1 + chunk]`` storage rows with the two masks in
 its info (which ``TensorDictReplayBuffer`` writes into the sample); `KeyframeWindow` turns the
@@ -51,6 +55,8 @@ class KeyframeWindowSampler(Sampler):
         command_lag: when set, each row also holds, per target keyframe ``f``, the frame
             ``max(f - command_lag, episode start)`` (``[B, n+1+2m]``): where `KeyframeWindow`
             reads the commanded action.
+        anchor_last: also anchor at each episode's last keyframe, with every target that
+            keyframe (``action_is_pad`` False: holding is what the demonstration does there).
 
     The storage needs ``n_episodes``, ``episode_bounds(e)`` and ``keyframes(e)`` (a
     `ZarrStorage` has them). The window table is rebuilt when the storage changes.
@@ -62,6 +68,7 @@ class KeyframeWindowSampler(Sampler):
         chunk: int = 2,
         shard: tuple[int, int] = (0, 1),
         command_lag: int | None = COMMAND_LAG,
+        anchor_last: bool = False,
     ):
         super().__init__()
         if history < 0 or chunk < 1:
@@ -74,6 +81,7 @@ class KeyframeWindowSampler(Sampler):
         self.history, self.chunk = int(history), int(chunk)
         self.shard = (index, count)
         self.command_lag = command_lag
+        self.anchor_last = bool(anchor_last)
         self._table: tuple | None = None
         self._table_key: tuple | None = None
 
@@ -98,16 +106,18 @@ class KeyframeWindowSampler(Sampler):
             keyframes = storage.keyframes(episode)
             sequence = np.concatenate([[start], keyframes[keyframes > start]]).astype(np.int64)
             last = len(sequence) - 1
-            for j in range(last):  # every keyframe with a next one is an anchor
+            # every keyframe with a next one is an anchor; the last one too with anchor_last
+            for j in range(last + 1 if self.anchor_last else last):
                 past = np.arange(j - n, j + 1)
                 future = np.arange(j + 1, j + 1 + m)
+                holds = j == last  # the targets are the anchor itself, a real label
                 frames = sequence[np.concatenate([past.clip(0), future.clip(max=last)])]
                 if self.command_lag is not None:
                     targets = frames[n + 1 :]
                     frames = np.concatenate([frames, np.maximum(targets - self.command_lag, start)])
                 rows.append(frames)
                 history_pad.append(past < 0)
-                action_pad.append(future > last)
+                action_pad.append((future > last) & (not holds))
         if not rows:
             raise RuntimeError(
                 f"shard {self.shard} of the storage ({storage.n_episodes} episodes) holds no "
@@ -140,7 +150,12 @@ class KeyframeWindowSampler(Sampler):
         """Stateless: the windows follow from the storage."""
 
     def state_dict(self) -> dict[str, Any]:
-        return {"history": self.history, "chunk": self.chunk, "command_lag": self.command_lag}
+        return {
+            "history": self.history,
+            "chunk": self.chunk,
+            "command_lag": self.command_lag,
+            "anchor_last": self.anchor_last,
+        }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         if (state_dict["history"], state_dict["chunk"]) != (self.history, self.chunk):
@@ -152,7 +167,7 @@ class KeyframeWindowSampler(Sampler):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(history={self.history}, chunk={self.chunk}, "
-            f"command_lag={self.command_lag})"
+            f"command_lag={self.command_lag}, anchor_last={self.anchor_last})"
         )
 
 

@@ -9,6 +9,7 @@ episodes: 20
 eval_every: 1000       # success vs training step (the supplement's Figure C)
 eval_episodes: 10
 workers: 2
+anchor_last: false     # train on each demo's final state too (TrainSettings.anchor_last)
 progress: false
 data_dir: data/demos
 out_dir: outputs/reproduce

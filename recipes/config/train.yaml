@@ -19,6 +19,7 @@ resume: null          # a checkpoint path, or "latest" (out_dir/latest.pt)
 stop_after: null      # end this run after so many steps; resume=latest goes on
 progress: true
 action_source: command  # action labels: the keyframes the expert sent, or "measured" TCP poses
+anchor_last: false    # also train on each episode's last keyframe, holding it (tasks scored on a hold)
 model: {}             # KStarConfig.cpu() overrides, e.g. +model.use_graph=false +model.history=0
 
 hydra:

@@ -107,3 +107,28 @@ def test_replay_buffer_samples(storage):
     assert torch.equal(again["index"], index)  # seeded sampling is reproducible
     with pytest.raises(RuntimeError, match="doesn't allow writing"):
         rb.extend(storage.get(slice(0, 5)))
+
+
+def test_anchor_last_holds_the_final_keyframe(storage):
+    plain, _, plain_pad = KeyframeWindowSampler(2, 2, command_lag=None).windows(storage)
+    rows, history_pad, action_pad = KeyframeWindowSampler(
+        2, 2, command_lag=None, anchor_last=True
+    ).windows(storage)
+    # one more anchor per episode, at its last keyframe (19 and 29), targets that keyframe
+    assert rows.tolist() == [
+        *plain[:3].tolist(),
+        [5, 12, 19, 19, 19],
+        plain[3].tolist(),
+        [20, 20, 29, 29, 29],
+    ]
+    assert history_pad[3].tolist() == [False, False, False]
+    assert history_pad[5].tolist() == [True, False, False]
+    # holding is a label, not padding; the earlier anchors keep their padding
+    assert action_pad.tolist() == [
+        *plain_pad[:3].tolist(),
+        [False, False],
+        plain_pad[3].tolist(),
+        [False, False],
+    ]
+    commanded, _, _ = KeyframeWindowSampler(2, 2, anchor_last=True).windows(storage)
+    assert commanded[3, 5:].tolist() == [19 - 8, 19 - 8]  # the command holding there
