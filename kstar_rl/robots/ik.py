@@ -3,7 +3,11 @@
 Each arm is solved as its own problem (the arms share no joint), by iterating PlaCo's QP
 (a soft frame task on the TCP, a small regulariser, hard joint limits) from the seed until the
 residuals fall under tolerance, progress stalls, or the iteration budget runs out. If the seeded
-solve fails, a bounded number of restarts from random in-limit configurations follows.
+solve fails, a bounded number of restarts from random in-limit configurations follows. A seeded
+solution that ends pressed on a joint limit the seed was not at is kept only if no restart finds
+one off the limits and nearer the seed: the local QP can slide the long way into a limit (the
+ViperX's forearm roll from home to a hand pointing down lands on its +pi stop, where a 2 degree
+change of the target flips the wrist), while a solution nearer the seed lies mid-range.
 A failed arm is a result, not an exception: it reports ``success=False`` and keeps its current
 joints. Malformed input (NaN, wrong shape, zero quaternion, unknown arm) raises ``ValueError``.
 """
@@ -40,6 +44,10 @@ class IKConfig:
         polish_factor: within this multiple of both tolerances an attempt is never stopped for
             stalling (final convergence near singular or limit configurations is slow), only
             by ``max_iterations``.
+        limit_margin: a joint closer than this to a limit (rad or m) is on the limit.
+        limit_restarts: restarts tried when the seeded solution ends on a limit the seed was
+            not on (0: keep it); the successful one nearest the seed, off the limits and nearer
+            than the solution on the limit, wins.
         seed: seed of the restart generator, fresh for every solve (equal inputs, equal result).
     """
 
@@ -53,6 +61,8 @@ class IKConfig:
     stall_iterations: int = 5
     stall_ratio: float = 0.9
     polish_factor: float = 10.0
+    limit_margin: float = 0.02
+    limit_restarts: int = 16
     seed: int = 0
 
     def __post_init__(self):
@@ -63,6 +73,11 @@ class IKConfig:
             raise ValueError(
                 "IKConfig needs max_iterations >= 1, restarts >= 0 and stall_iterations >= 1, "
                 f"got {self.max_iterations}, {self.restarts}, {self.stall_iterations}"
+            )
+        if self.limit_margin < 0 or self.limit_restarts < 0:
+            raise ValueError(
+                "IKConfig needs limit_margin >= 0 and limit_restarts >= 0, "
+                f"got {self.limit_margin}, {self.limit_restarts}"
             )
 
 
@@ -237,7 +252,36 @@ class BimanualIK:
                 best = (q, ok, pe, oe)
             if ok:
                 break
-        return (*best, total, attempt + 1)
+        attempts = attempt + 1
+        if attempts == 1 and best[1] and self._slid_onto_limit(best[0], start, lo, hi):
+            off_limits, extra = self._off_limit_restarts(
+                arm, names, target, start, lo, hi, rng, float(np.linalg.norm(best[0] - start))
+            )
+            total, attempts = total + extra, attempts + cfg.limit_restarts
+            if off_limits is not None:
+                best = off_limits
+        return (*best, total, attempts)
+
+    def _on_limit(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        margin = self.config.limit_margin
+        return (q - lo < margin) | (hi - q < margin)
+
+    def _slid_onto_limit(self, q, start, lo, hi) -> bool:
+        if self.config.limit_restarts == 0:
+            return False
+        return bool(np.any(self._on_limit(q, lo, hi) & ~self._on_limit(start, lo, hi)))
+
+    def _off_limit_restarts(self, arm, names, target, start, lo, hi, rng, within):
+        """The successful restart nearest ``start`` with no joint on a limit, if it is nearer
+        than ``within`` (the solution on the limit), or None."""
+        best, distance, total = None, within, 0
+        for _ in range(self.config.limit_restarts):
+            q, ok, pe, oe, its = self._iterate(arm, names, rng.uniform(lo, hi), target)
+            total += its
+            d = float(np.linalg.norm(q - start))
+            if ok and not self._on_limit(q, lo, hi).any() and d < distance:
+                best, distance = (q, ok, pe, oe), d
+        return best, total
 
     def _iterate(self, arm, names, q0, target):
         cfg, wrapper, solver = self.config, self._wrapper, self._solvers[arm]

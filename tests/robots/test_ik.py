@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from kstar_rl.geometry import matrix_to_quaternion, pose_matrix, rotation_angle
+from kstar_rl.geometry import frame_from_axes, matrix_to_quaternion, pose_matrix, rotation_angle
 from kstar_rl.robots import BimanualIK, IKConfig, Kinematics
 
 
@@ -162,8 +162,43 @@ def test_non_normalised_quaternion_is_normalised(panda, solvers):
     np.testing.assert_allclose(a.joints, b.joints, atol=1e-9)
 
 
+def _viperx_pointing_down(aloha, x_axis_deg=0.0):
+    """aloha_lift_plate's grasp: the left hand over the plate's rim, pointing down, jaws
+    across the rim (world x), optionally turned about world x."""
+    rotation = frame_from_axes(
+        np.array([0.0, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]), *aloha.tcp_axes
+    )
+    a = np.deg2rad(x_axis_deg)
+    turn = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    return {"left": ([-0.195, 0.457, 0.146], matrix_to_quaternion(turn @ rotation)), "right": None}
+
+
+def test_a_solution_that_slid_onto_a_limit_gives_way_to_a_nearer_one(aloha):
+    """From home the QP turns the ViperX's forearm roll onto its +pi stop; the mid-range
+    solution (roll 0, wrist flipped) is nearer home and wins. On the stop, a 2 degree turn of
+    the target flips the wrist (a jump of several radians that drops what the hand holds)."""
+    roll = aloha.arm_slice("left").start + 3
+    lo, hi = aloha.joint_limits[roll]
+    sliding = BimanualIK(aloha, IKConfig(limit_restarts=0)).solve(
+        _viperx_pointing_down(aloha), aloha.home
+    )
+    assert sliding.success[0] and min(sliding.joints[roll] - lo, hi - sliding.joints[roll]) < 0.02
+    ik = BimanualIK(aloha)
+    first = ik.solve(_viperx_pointing_down(aloha), aloha.home)
+    assert first.success[0]
+    assert min(first.joints[roll] - lo, hi - first.joints[roll]) > 0.5
+    home_distance = np.linalg.norm((first.joints - aloha.home)[aloha.arm_slice("left")])
+    assert home_distance < np.linalg.norm((sliding.joints - aloha.home)[aloha.arm_slice("left")])
+    for degrees in (-2.0, 2.0):
+        turned = ik.solve(_viperx_pointing_down(aloha, degrees), first.joints)
+        assert turned.success[0]
+        assert np.abs(turned.joints - first.joints).max() < 0.1
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="position_tolerance"):
         IKConfig(position_tolerance=0)
     with pytest.raises(ValueError, match="restarts"):
         IKConfig(restarts=-1)
+    with pytest.raises(ValueError, match="limit_margin"):
+        IKConfig(limit_margin=-0.1)
