@@ -252,7 +252,8 @@ def gap_lines(results: list[dict], tasks: list[str]) -> list[str]:
         return []
     gap, low, high = mean_gap_interval(*per_policy)
     return [
-        f"KStar minus DP-EE, mean over {len(tasks)} tasks: {100 * gap:+.1f} points (95% "
+        f"KStar minus DP-EE, mean over {len(tasks)} task{'s' * (len(tasks) != 1)}: "
+        f"{100 * gap:+.1f} points (95% "
         f"interval {100 * low:+.1f} to {100 * high:+.1f}; bootstrap over training seeds, "
         "then episodes).",
         "",
