@@ -211,7 +211,7 @@ def test_reproduce_at_tiny_scale(tmp_path):
     assert "main       kstar" in printed and "main       dp_ee" in printed
     table = (tmp_path / "out" / "results.md").read_text()
     assert "| kstar |" in table and "| dp_ee |" in table and "lift_ball 98.7" in table
-    assert "KStar minus DP-EE, mean over 1 tasks" in table
+    assert "KStar minus DP-EE, mean over 1 task:" in table
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     assert {r["variant"] for r in results} == {"kstar", "dp_ee"}
     assert [s for s, _ in results[0]["evaluations"]] == [4]
