@@ -44,6 +44,9 @@ class KStarConfig:
     history: int = 2  # n: previous keyframe observations
     chunk: int = 2  # m: future keyframe actions predicted
     n_objects: int = 1  # object poses in the low-dim observation
+    # observation ranges narrower than this are widened (MinMaxNormalize): a feature the
+    # demonstrations hold nearly still must not be magnified into the network's input
+    normalize_min_span: float = 0.05
     # switches (the ablations and the DP-EE baseline)
     use_graph: bool = True
     use_kinematics: bool = True

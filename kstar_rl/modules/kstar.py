@@ -121,7 +121,7 @@ class KStarDiffuser(nn.Module):
                     f"statistics of {key!r} have shape {tuple(np.shape(low))}, the "
                     f"{robot.name} observation has {self.frame_shapes[key]}"
                 )
-        self.normalizer = MinMaxNormalize(bounds)
+        self.normalizer = MinMaxNormalize(bounds, min_span=c.normalize_min_span)
         self.codec = ActionCodec(*action_position_bounds(bounds["tcp_pose"], statistics))
 
         state_keys = LOW_DIM_KEYS if c.observation_mode == "low_dim" else PROPRIO_KEYS

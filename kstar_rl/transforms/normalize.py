@@ -1,8 +1,11 @@
 """`MinMaxNormalize`: dataset min-max statistics -> [-1, 1], invertible (Diffusion Policy's rule).
 
 Statistics come from `ZarrStorage.statistics()` (per data key, per feature). Features whose
-range is zero map to 0. Forward normalises ``in_keys``; the inverse maps ``in_keys_inv`` back
-(for actions written by a policy in normalised units).
+range is zero map to 0. ``min_span`` widens a narrower range around its middle: a feature the
+demonstrations hold nearly still (aloha_handover_item_easy's idle right arm moves its joints
+by under 0.008 rad) is otherwise magnified by 2 / span, and the millimetre a closed loop
+strays from it reaches the network as +-50 or more. Forward normalises ``in_keys``; the
+inverse maps ``in_keys_inv`` back (for actions written by a policy in normalised units).
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ class MinMaxNormalize(Transform):
         bounds: key -> (min, max) tensors broadcastable to one frame of that key.
         in_keys: keys normalised on the way in (observations).
         in_keys_inv: keys de-normalised on the way out (actions); their bounds are in ``bounds``.
+        min_span: a feature's range is widened to at least this around its middle (0: off);
+            the widened bounds are the buffers, so a saved model keeps the ones it trained with.
     """
 
     def __init__(
@@ -30,7 +35,10 @@ class MinMaxNormalize(Transform):
         bounds: Mapping[NestedKey, tuple[torch.Tensor, torch.Tensor]],
         in_keys: Sequence[NestedKey] = (),
         in_keys_inv: Sequence[NestedKey] = (),
+        min_span: float = 0.0,
     ):
+        if not min_span >= 0:
+            raise ValueError(f"min_span must be >= 0, got {min_span!r}")
         missing = [k for k in (*in_keys, *in_keys_inv) if k not in bounds]
         if missing:
             raise KeyError(f"no statistics for {missing}; have {list(bounds)}")
@@ -46,6 +54,9 @@ class MinMaxNormalize(Transform):
             high = torch.as_tensor(high, dtype=torch.float32)
             if low.shape != high.shape or torch.any(high < low):
                 raise ValueError(f"bounds of {key!r} must be min <= max of one shape")
+            if min_span > 0:
+                middle, half = (low + high) / 2, torch.clamp((high - low) / 2, min=min_span / 2)
+                low, high = middle - half, middle + half
             self.register_buffer(f"low_{k}", low)
             self.register_buffer(f"high_{k}", high)
             self._names[key] = k
@@ -57,6 +68,7 @@ class MinMaxNormalize(Transform):
         keys: Sequence[str],
         prefix: NestedKey | None = "observation",
         inverse_keys: Sequence[str] = (),
+        min_span: float = 0.0,
     ) -> MinMaxNormalize:
         """From `ZarrStorage.statistics()`: ``keys`` normalised under ``prefix``."""
 
@@ -72,7 +84,7 @@ class MinMaxNormalize(Transform):
             raise KeyError(f"no statistics for {absent}; the store has {sorted(statistics)}")
         bounds = {nested(k): (statistics[k]["min"], statistics[k]["max"]) for k in keys}
         bounds.update({k: (statistics[k]["min"], statistics[k]["max"]) for k in inverse_keys})
-        return cls(bounds, [nested(k) for k in keys], list(inverse_keys))
+        return cls(bounds, [nested(k) for k in keys], list(inverse_keys), min_span)
 
     def bounds(self, key: NestedKey) -> tuple[torch.Tensor, torch.Tensor]:
         k = self._names[key]

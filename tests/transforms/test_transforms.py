@@ -107,6 +107,24 @@ def test_replay_buffer_and_no_env(tmp_path):
     assert nodes[GRAPH_NODES_KEY].shape == (5, 42, 19)
 
 
+def test_min_span_widens_only_narrow_ranges():
+    """A feature held nearly still (span 0.001) is not magnified past 2 / min_span; wide ones
+    and the round trip are unchanged, and min_span 0 keeps the exact min-max."""
+    bounds = {"x": (torch.tensor([0.0, 1.0, 2.0]), torch.tensor([1.0, 1.001, 2.0]))}
+    exact = MinMaxNormalize(bounds, ["x"])
+    floored = MinMaxNormalize(bounds, ["x"], ["x"], min_span=0.05)
+    strayed = torch.tensor([0.5, 1.0005 + 0.002, 2.002])  # 2 mm off the narrow features
+    assert exact.normalize("x", strayed)[1] == pytest.approx(4.0, rel=1e-3)
+    torch.testing.assert_close(
+        floored.normalize("x", strayed), torch.tensor([0.0, 0.08, 0.08]), atol=1e-4, rtol=0
+    )
+    torch.testing.assert_close(exact.normalize("x", strayed)[0], torch.tensor(0.0))
+    torch.testing.assert_close(floored.denormalize("x", floored.normalize("x", strayed)), strayed)
+    assert exact.normalize("x", strayed)[2] == 0  # zero span: 0 without the floor
+    with pytest.raises(ValueError, match="min_span must be >= 0"):
+        MinMaxNormalize(bounds, ["x"], min_span=-1.0)
+
+
 def test_bad_inputs_are_named():
     graph = RobotGraphFeatures(make_robot("panda"), history=2)
     with pytest.raises(ValueError, match=r"must have shape \[\.\.\., 3, 14\]"):
