@@ -114,6 +114,7 @@ class BimanualEnv(gym.Env):
                 max_episode_steps *= JOINT_STEPS_PER_KEYFRAME
         self.max_episode_steps = int(max_episode_steps)
         self._tcp_sites = [self.model.site(f"{a}_tcp").id for a in self.robot.arm_names]
+        self._tcp_reference = self._home_tcp_quaternions()
         self._action_low, self._action_high = self._action_bounds()
         self.action_space = spaces.Box(
             self._action_low.astype(np.float32), self._action_high.astype(np.float32)
@@ -258,12 +259,28 @@ class BimanualEnv(gym.Env):
 
     # -- observations ----------------------------------------------------------------------
     def tcp_poses(self) -> np.ndarray:
-        """[2, 7] TCP position and (w, x, y, z) quaternion (w >= 0) per arm, from the scene."""
+        """[2, 7] TCP position and (w, x, y, z) quaternion per arm, from the scene.
+
+        The quaternion's sign is the one nearer the arm's home orientation (q . q_home >= 0),
+        not w >= 0: both robots' hands have w ~ 0 at home (Panda 0.0002, the ALOHA right arm
+        0.0003), where w >= 0 flips x, y, z between +-1 at the slightest motion and the
+        observation jumps while the hand stands still. Any sign is the same pose to the
+        controller."""
         out = np.empty((len(self._tcp_sites), 7))
         out[:, :3] = self.data.site_xpos[self._tcp_sites]
         for k, site in enumerate(self._tcp_sites):
             mujoco.mju_mat2Quat(out[k, 3:], self.data.site_xmat[site])
-        out[out[:, 3] < 0, 3:] *= -1
+        out[np.sum(out[:, 3:] * self._tcp_reference, axis=1) < 0, 3:] *= -1
+        return out
+
+    def _home_tcp_quaternions(self) -> np.ndarray:
+        """[2, 4] the TCP orientations at the home pose: the sign reference of `tcp_poses`."""
+        data = mujoco.MjData(self.model)
+        data.qpos[:] = self.robot.home_qpos(self.model)
+        mujoco.mj_kinematics(self.model, data)
+        out = np.empty((len(self._tcp_sites), 4))
+        for k, site in enumerate(self._tcp_sites):
+            mujoco.mju_mat2Quat(out[k], data.site_xmat[site])
         return out
 
     def _observation(self) -> dict:
