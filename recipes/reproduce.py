@@ -97,6 +97,22 @@ def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tupl
     return task, seed, demos, tuple(sorted(changed.items()))
 
 
+# run settings outside a cell's identity that change its training; a finished cell trained with
+# other values is refused rather than reused (defaults: cells recorded before the key existed)
+TRAINING_KEYS = {"steps": None, "batch_size": None, "anchor_last": False}
+
+
+def check_trained_alike(cfg: DictConfig, result: dict, result_file: Path) -> None:
+    """Refuse to reuse a finished cell that this run would have trained differently."""
+    for key, default in TRAINING_KEYS.items():
+        recorded = result.get(key, default)
+        if recorded is not None and recorded != cfg[key]:
+            raise ValueError(
+                f"{result_file} was trained with {key}={recorded}, but this run asks for "
+                f"{key}={cfg[key]}; use a fresh out_dir (or the same {key}) to keep cells apart"
+            )
+
+
 def finished_twin(cfg: DictConfig, identity: tuple, out: Path) -> Path | None:
     """The result file of a finished cell of any suite with the same identity."""
     task, seed = identity[:2]
@@ -119,6 +135,7 @@ def run_cell(
     result_file = folder / "result.json"
     if result_file.exists():
         result = json.loads(result_file.read_text())
+        check_trained_alike(cfg, result, result_file)
         if result["episodes"] >= cfg.episodes:
             return result
         if not result.get("same_run_as"):
@@ -130,6 +147,7 @@ def run_cell(
         )
         trained = out / origin  # the cell that trained: its result is never behind a copy's
         result = json.loads((trained / "result.json").read_text())
+        check_trained_alike(cfg, result, trained / "result.json")
         if result["episodes"] < cfg.episodes:
             result = reevaluate(cfg, trained, result)
         result.update(suite=suite, variant=variant, same_run_as=origin)
@@ -162,8 +180,7 @@ def run_cell(
         "variant": variant,
         "seed": seed,
         "demos": demos,
-        "steps": cfg.steps,
-        "anchor_last": cfg.anchor_last,
+        **{key: cfg[key] for key in TRAINING_KEYS},
         "evaluations": trained["evaluations"],
     }
     result_file.write_text(json.dumps(result, indent=1))

@@ -219,6 +219,10 @@ def test_reproduce_at_tiny_scale(tmp_path):
     assert (tmp_path / "out" / "main_curves.png").exists()
     rerun = subprocess.run(command, capture_output=True, text=True, check=True, timeout=600).stdout
     assert rerun.count("seed 0") == 2  # finished cells are read back, not retrained
+    longer = [c if not c.startswith("steps=") else "steps=5" for c in command]
+    refused = subprocess.run(longer, capture_output=True, text=True, timeout=600)
+    assert refused.returncode != 0
+    assert "was trained with steps=4, but this run asks for steps=5" in refused.stderr
     components = [c if not c.startswith("suite=") else "suite=components" for c in command]
     subprocess.run(components, capture_output=True, text=True, check=True, timeout=600)
     copied = {
