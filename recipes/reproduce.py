@@ -11,7 +11,8 @@ with `kstar_rl.training.train` (periodic evaluation on, for the success-vs-step 
 evaluated on ``episodes`` seeded episodes. Finished cells are kept: a rerun resumes where it
 stopped, and a rerun with more ``episodes`` evaluates finished cells again without retraining.
 Writes ``<out>/results.json``, ``<out>/results.md`` (our table beside the paper's numbers,
-method.md §6, and KStar's mean gap over DP-EE with a bootstrap interval) and PNG plots.
+method.md §6, KStar's mean gap over DP-EE with a bootstrap interval, and one row per cell)
+and PNG plots.
 """
 
 from __future__ import annotations
@@ -254,7 +255,29 @@ def markdown(summary: dict, results: list[dict], cfg: DictConfig, command_line: 
         lines.append("")
         if suite == "main":
             lines += gap_lines(results, tasks)
-    return "\n".join(lines)
+    return "\n".join(lines + cell_lines(results))
+
+
+def cell_lines(results: list[dict]) -> list[str]:
+    """One row per trained cell: its evaluations during training and its final evaluation's
+    interval and failure modes, which the means above hide."""
+    lines = [
+        "## Cells",
+        "",
+        "| suite | variant | task | seed | during training (step: success %) | success % (95% CI) "
+        "| IK failure % | self-collision % | keyframes / episode | same run as |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        during = ", ".join(f"{step}: {100 * rate:.0f}" for step, rate in r.get("evaluations", []))
+        low, high = r["success_ci95"]
+        lines.append(
+            f"| {r['suite']} | {r['variant']} | {r['task']} | {r['seed']} | {during or '–'} "
+            f"| {100 * r['success_rate']:.0f} ({100 * low:.0f}–{100 * high:.0f}) "
+            f"| {100 * r['ik_failure_rate']:.0f} | {100 * r['self_collision_rate']:.0f} "
+            f"| {r['mean_keyframe_steps']:.1f} | {r.get('same_run_as') or '–'} |"
+        )
+    return [*lines, ""]
 
 
 def gap_lines(results: list[dict], tasks: list[str]) -> list[str]:

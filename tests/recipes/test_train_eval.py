@@ -212,6 +212,7 @@ def test_reproduce_at_tiny_scale(tmp_path):
     table = (tmp_path / "out" / "results.md").read_text()
     assert "| kstar |" in table and "| dp_ee |" in table and "lift_ball 98.7" in table
     assert "KStar minus DP-EE, mean over 1 task:" in table
+    assert "| main | kstar | lift_ball | 0 | 4: " in table  # the per-cell rows
     results = json.loads((tmp_path / "out" / "results.json").read_text())
     assert {r["variant"] for r in results} == {"kstar", "dp_ee"}
     assert [s for s, _ in results[0]["evaluations"]] == [4]
