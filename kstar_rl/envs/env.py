@@ -268,9 +268,15 @@ class BimanualEnv(gym.Env):
         controller."""
         out = np.empty((len(self._tcp_sites), 7))
         out[:, :3] = self.data.site_xpos[self._tcp_sites]
-        for k, site in enumerate(self._tcp_sites):
-            mujoco.mju_mat2Quat(out[k, 3:], self.data.site_xmat[site])
+        out[:, 3:] = self._tcp_quaternions(self.data)
         out[np.sum(out[:, 3:] * self._tcp_reference, axis=1) < 0, 3:] *= -1
+        return out
+
+    def _tcp_quaternions(self, data: mujoco.MjData) -> np.ndarray:
+        """[2, 4] the TCP sites' (w, x, y, z) orientations in ``data``, as MuJoCo signs them."""
+        out = np.empty((len(self._tcp_sites), 4))
+        for k, site in enumerate(self._tcp_sites):
+            mujoco.mju_mat2Quat(out[k], data.site_xmat[site])
         return out
 
     def _home_tcp_quaternions(self) -> np.ndarray:
@@ -278,10 +284,7 @@ class BimanualEnv(gym.Env):
         data = mujoco.MjData(self.model)
         data.qpos[:] = self.robot.home_qpos(self.model)
         mujoco.mj_kinematics(self.model, data)
-        out = np.empty((len(self._tcp_sites), 4))
-        for k, site in enumerate(self._tcp_sites):
-            mujoco.mju_mat2Quat(out[k], data.site_xmat[site])
-        return out
+        return self._tcp_quaternions(data)
 
     def _observation(self) -> dict:
         c, f32 = self.controller, np.float32
