@@ -10,9 +10,10 @@ Suites (recipes/config/reproduce.yaml): ``main`` (KStar vs DP-EE per task), ``de
 with `kstar_rl.training.train` (periodic evaluation on, for the success-vs-step curve) and is
 evaluated on ``episodes`` seeded episodes. Finished cells are kept: a rerun resumes where it
 stopped, and a rerun with more ``episodes`` evaluates finished cells again without retraining.
-Writes ``<out>/results.json``, ``<out>/results.md`` (our table beside the paper's numbers,
-method.md §6, KStar's mean gap over DP-EE with a bootstrap interval, and one row per cell)
-and PNG plots.
+Writes ``<out>/results_<suite>.json``, ``<out>/results_<suite>.md`` (our table beside the
+paper's numbers, method.md §6, KStar's mean gap over DP-EE with a bootstrap interval, and one
+row per cell) and PNG plots, named after the suite, so that suites run one after another into
+one out_dir (they share cells: `finished_twin`) keep each other's tables.
 """
 
 from __future__ import annotations
@@ -360,11 +361,12 @@ def main(cfg: DictConfig) -> None:
                 f"{result['success_rate']:.0%} ({result['episodes']} episodes)"
             )
     summary = aggregate(results)
-    (out / "results.json").write_text(json.dumps(results, indent=1))
-    (out / "results.md").write_text(markdown(summary, results, cfg, command_line))
+    name = f"results_{cfg.suite}"
+    (out / f"{name}.json").write_text(json.dumps(results, indent=1))
+    (out / f"{name}.md").write_text(markdown(summary, results, cfg, command_line))
     for path in plots(results, summary, out):
         print(f"plot: {path}")
-    print(f"table: {out / 'results.md'}")
+    print(f"table: {out / f'{name}.md'}")
 
 
 if __name__ == "__main__":

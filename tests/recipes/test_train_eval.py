@@ -209,11 +209,11 @@ def test_reproduce_at_tiny_scale(tmp_path):
         command, capture_output=True, text=True, check=True, timeout=600
     ).stdout
     assert "main       kstar" in printed and "main       dp_ee" in printed
-    table = (tmp_path / "out" / "results.md").read_text()
+    table = (tmp_path / "out" / "results_main.md").read_text()
     assert "| kstar |" in table and "| dp_ee |" in table and "lift_ball 98.7" in table
     assert "KStar minus DP-EE, mean over 1 task:" in table
     assert "| main | kstar | lift_ball | 0 | 4: " in table  # the per-cell rows
-    results = json.loads((tmp_path / "out" / "results.json").read_text())
+    results = json.loads((tmp_path / "out" / "results_main.json").read_text())
     assert {r["variant"] for r in results} == {"kstar", "dp_ee"}
     assert [s for s, _ in results[0]["evaluations"]] == [4]
     assert (tmp_path / "out" / "main_bars.png").exists()
