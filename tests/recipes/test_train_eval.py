@@ -225,7 +225,14 @@ def test_reproduce_at_tiny_scale(tmp_path):
     assert refused.returncode != 0
     assert "was trained with steps=4, but this run asks for steps=5" in refused.stderr
     components = [c if not c.startswith("suite=") else "suite=components" for c in command]
+    main_table = (tmp_path / "out" / "results_main.md").read_text()
     subprocess.run(components, capture_output=True, text=True, check=True, timeout=600)
+    # each suite writes its own table: the components run leaves the main table as it was
+    assert (tmp_path / "out" / "results_main.md").read_text() == main_table
+    assert (
+        "| components | no kinematics | lift_ball | 0 |"
+        in (tmp_path / "out" / "results_components.md").read_text()
+    )
     copied = {
         variant: json.loads(
             (
