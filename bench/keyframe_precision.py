@@ -6,7 +6,10 @@
 For a batch of windows from each checkpoint's training store (or ``--store``: demonstrations of
 other seeds, for the generalisation gap), the next keyframe sampled by the
 (EMA) policy against its label: position error of each arm (cm, median and p90 over arms x
-windows) and how often the gripper is on the wrong side of 0.5. No simulation: it separates a
+windows) and how often the gripper is on the wrong side of 0.5. For a policy with the kinematic
+module, ``H_R (cm)`` is the median distance between the TCPs that FK puts at the joint head's
+angles and at the demonstrated ones (the reference pose the denoiser is conditioned on; "–"
+without the module). No simulation: it separates a
 policy that cannot fit its demonstrations from one that fits them and fails in the scene. Needs
 checkpoints (recipes/train.py), so it is not part of ``make bench``.
 """
@@ -19,6 +22,7 @@ import torch
 
 from kstar_rl.data import keyframe_replay_buffer
 from kstar_rl.modules.action_codec import ENV_ARM_DIM
+from kstar_rl.robots import Kinematics
 from kstar_rl.training import load_checkpoint, load_policy
 
 
@@ -36,6 +40,7 @@ def precision(
     )
     batch = buffer.sample()
     label = batch["action"][:, 0].unflatten(-1, (-1, ENV_ARM_DIM))
+    reference = reference_error(model, batch)
     rows = []
     for kind, steps in samplers:
         sampled, _ = model.sample(
@@ -46,9 +51,22 @@ def precision(
         gripper = ((sampled[..., 7] > 0.5) != (label[..., 7] > 0.5)).float().mean()
         rows.append(
             f"| {checkpoint} | {'held out' if store else 'training'} | {kind} {steps} "
-            f"| {error.median():.2f} | {error.quantile(0.9):.2f} | {gripper:.1%} |"
+            f"| {error.median():.2f} | {error.quantile(0.9):.2f} | {gripper:.1%} | {reference} |"
         )
     return rows
+
+
+def reference_error(model, batch) -> str:
+    """Median TCP distance (cm) between FK of the joint head's angles and of the demonstrated
+    target joints at the next keyframe; "–" for a policy without the kinematic module."""
+    with torch.inference_mode():
+        predicted = model.condition(batch["observation"]).joints
+    if predicted is None:
+        return "–"
+    fk = Kinematics(model.robot)
+    reached = fk(batch["target_joint_pos"][:, 0].float()).tcp_positions
+    distance = (fk(predicted[:, 0]).tcp_positions - reached).norm(dim=-1) * 100
+    return f"{distance.median():.2f}"
 
 
 def main() -> None:
@@ -64,8 +82,8 @@ def main() -> None:
         if not steps.isdigit():
             parser.error(f"a sampler is KIND:STEPS like ddim:10, got {spec!r}")
         samplers.append((kind, int(steps)))
-    print("| checkpoint | windows | sampler | median (cm) | p90 (cm) | gripper wrong |")
-    print("|---|---|---|---|---|---|")
+    print("| checkpoint | windows | sampler | median (cm) | p90 (cm) | gripper wrong | H_R (cm) |")
+    print("|---|---|---|---|---|---|---|")
     for checkpoint in args.checkpoints:
         rows = precision(checkpoint, args.windows, samplers, args.store)
         print("\n".join(rows), flush=True)
