@@ -22,7 +22,6 @@ import torch
 
 from kstar_rl.data import keyframe_replay_buffer
 from kstar_rl.modules.action_codec import ENV_ARM_DIM
-from kstar_rl.robots import Kinematics
 from kstar_rl.training import load_checkpoint, load_policy
 
 
@@ -63,7 +62,7 @@ def reference_error(model, batch) -> str:
         predicted = model.condition(batch["observation"]).joints
     if predicted is None:
         return "–"
-    fk = Kinematics(model.robot)
+    fk = model.kinematic_head.kinematics  # the module's own FK, already built
     reached = fk(batch["target_joint_pos"][:, 0].float()).tcp_positions
     distance = (fk(predicted[:, 0]).tcp_positions - reached).norm(dim=-1) * 100
     return f"{distance.median():.2f}"
