@@ -1,7 +1,8 @@
 """Data-parallel training under ``torchrun``: the process group, and a check that replicas agree.
 
 ``torchrun --nproc_per_node N recipes/train.py ...`` sets ``RANK``/``WORLD_SIZE``; `train` then
-wraps its loss module in `DistributedDataParallel` (gloo on CPU, nccl on GPU), samples its own
+wraps its loss module in `DistributedDataParallel` (nccl when the training device is a GPU,
+each rank on its own ``LOCAL_RANK`` GPU; gloo on the CPU), samples its own
 shard of the store, and lets rank 0 alone write checkpoints, logs and evaluations. Run plainly,
 nothing here does anything.
 """
@@ -29,14 +30,17 @@ class DistributedContext:
         return self.rank == 0
 
 
-def init_distributed() -> DistributedContext:
-    """Join the process group that ``torchrun`` describes in the environment (if any)."""
+def init_distributed(device: torch.device | None = None) -> DistributedContext:
+    """Join the process group that ``torchrun`` describes in the environment (if any): nccl
+    for a CUDA ``device`` (the rank's tensors live there), gloo otherwise."""
     world_size = int(os.environ.get("WORLD_SIZE", "1"))
     if world_size <= 1:
         return DistributedContext()
     if not dist.is_initialized():
-        backend = "nccl" if torch.cuda.is_available() else "gloo"
-        dist.init_process_group(backend)
+        cuda = device is not None and torch.device(device).type == "cuda"
+        if cuda:
+            torch.cuda.set_device(device)
+        dist.init_process_group("nccl" if cuda else "gloo")
     return DistributedContext(dist.get_rank(), dist.get_world_size())
 
 

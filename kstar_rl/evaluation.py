@@ -31,13 +31,15 @@ from torchrl.envs import ParallelEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from kstar_rl.data.windows import OBSERVATION_KEYS
+from kstar_rl.devices import resolve_device
 from kstar_rl.envs import make_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
 from kstar_rl.envs.ik_posture import IKPostureInAction
-from kstar_rl.envs.tasks import check_task_options
+from kstar_rl.envs.tasks import check_task_options, make_task
 from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.modules.config import SAMPLERS
-from kstar_rl.transforms import KeyframeHistory, frame_ranks_from_spec
+from kstar_rl.observation import PolicyObservation
+from kstar_rl.transforms import InstructionFeatures, KeyframeHistory, frame_ranks_from_spec
 
 EVAL_SEED_OFFSET = 100_000
 COLLECTORS = ("sync", "multisync")
@@ -159,16 +161,31 @@ def policy_env(
     history: int,
     render: bool = False,
     wrappers: Sequence[Callable[[gym.Env], gym.Env]] = (),
+    observation: PolicyObservation | None = None,
+    instruction_features: torch.Tensor | None = None,
     **env_kwargs,
 ) -> TransformedEnv:
     """The task's TorchRL env with the keyframe history the policy reads (``env_kwargs`` go to
-    `BimanualEnv`, e.g. ``max_episode_steps``)."""
+    `BimanualEnv`, e.g. ``max_episode_steps``).
+
+    ``observation`` (a policy's `PolicyObservation`) picks the cameras the env renders, at the
+    policy's size and modalities, and the keys given a history; without it, every low-dim key
+    and no camera. ``instruction_features`` ``[D]`` are written to every step's
+    ``("observation", "text_features")`` (`InstructionFeatures`)."""
     render_mode = "rgb_array" if render else None
+    if observation is not None:
+        env_kwargs.setdefault("cameras", observation.camera_config())
     env = make_env(task, render_mode=render_mode, wrappers=wrappers, **env_kwargs)
-    keys = [("observation", k) for k in OBSERVATION_KEYS]
-    return TransformedEnv(
-        env, KeyframeHistory(history, frame_ranks_from_spec(env.observation_spec, keys))
+    low_dim = OBSERVATION_KEYS if observation is None else observation.low_dim_keys
+    keys = [("observation", k) for k in low_dim]
+    if observation is not None:
+        keys += [("observation", *k) for k in observation.image_keys]
+    env.append_transform(
+        KeyframeHistory(history, frame_ranks_from_spec(env.observation_spec, keys))
     )
+    if instruction_features is not None:
+        env.append_transform(InstructionFeatures(instruction_features))
+    return env
 
 
 def _worker_env(
@@ -180,9 +197,12 @@ def _worker_env(
     log: str,
     task_options: dict | None = None,
     ik_posture: bool = False,
+    observation: PolicyObservation | None = None,
+    instruction_features: torch.Tensor | None = None,
 ) -> TransformedEnv:
-    """One evaluation worker's env: its share of the seeds, errors caught, some episodes filmed
-    (and with ``ik_posture`` an action that carries the IK posture: `IKPostureInAction`).
+    """One evaluation worker's env: what the policy observes (its cameras and instruction),
+    its share of the seeds, errors caught, some episodes filmed (and with ``ik_posture`` an
+    action that carries the IK posture: `IKPostureInAction`).
 
     Module level (and called through `functools.partial`) so that worker processes can pickle it.
     """
@@ -191,7 +211,13 @@ def _worker_env(
     if film:
         wrappers.append(partial(FilmEpisodes, seeds=film, out_dir=out_dir, prefix=task))
     return policy_env(
-        task, history, render=bool(film), wrappers=wrappers, task_options=task_options
+        task,
+        history,
+        render=bool(film),
+        wrappers=wrappers,
+        observation=observation,
+        instruction_features=instruction_features,
+        task_options=task_options,
     )
 
 
@@ -307,6 +333,7 @@ def evaluate(
     sampler: str | None = None,
     task_options: dict | None = None,
     ik_posture: bool = False,
+    device: str | torch.device | None = None,
 ) -> EvaluationReport:
     """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
     through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
@@ -314,6 +341,12 @@ def evaluate(
     ``task_options`` go to the task's constructor (`make_task`). ``ik_posture``: the
     controller's IK is seeded and softly pulled toward the joint head's predicted angles
     (`IKPostureInAction`; no effect for a policy without the kinematic module).
+
+    The envs render what the policy observes (``model.config.observation``: its cameras, at
+    its image size and modalities) and, with language on, carry the feature of ``task``'s
+    instruction (from the model's instruction cache: no text model is needed for an
+    instruction the checkpoint was trained with). ``device`` moves the policy there
+    ("auto", "cpu", "cuda:N"; default: where it is); the envs step on the CPU.
 
     Worker ``w`` takes seeds ``first_seed + w``, ``+ workers``, ...; episodes past the wanted
     seeds are dropped. The first ``video_episodes`` seeds are filmed as GIFs in ``out_dir``
@@ -329,6 +362,12 @@ def evaluate(
         raise ValueError(f"sampler must be one of {SAMPLERS} or None, got {sampler!r}")
     task_options = dict(task_options or {})
     check_task_options(task, task_options)  # a bad option fails here, not in a worker
+    if device is not None:
+        model = model.to(resolve_device(device))
+    observation = model.config.observation
+    features = None
+    if observation.instruction:
+        features = model.instruction_feature(make_task(task).instruction).detach().cpu()
     started = time.perf_counter()
     workers = min(workers, episodes)
     wanted = list(range(first_seed, first_seed + episodes))
@@ -348,6 +387,8 @@ def evaluate(
             str(log),
             task_options,
             ik_posture,
+            observation,
+            features,
         )
         for w in range(workers)
     ]

@@ -2,6 +2,7 @@
 
     python recipes/collect_demos.py 'tasks=[lift_ball,push_box]' episodes=100 workers=2
     python recipes/collect_demos.py 'tasks=[lift_ball]' 'cameras=[front]' image_size=64
+    python recipes/collect_demos.py 'tasks=[lift_ball]' preset=image_cpu   # what it observes
 
 Settings: recipes/config/collect_demos.yaml (hydra). Each task goes to ``<out>/<task>.zarr``.
 Rerunning the same command after an interruption resumes: committed episodes stay, and
@@ -23,6 +24,7 @@ from tqdm import tqdm
 
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
+from kstar_rl.training import PRESETS
 
 
 @hydra.main(config_path="config", config_name="collect_demos", version_base=None)
@@ -33,16 +35,23 @@ def main(cfg: DictConfig) -> None:
         raise ValueError(f"no expert for task(s) {unknown}; experts: {sorted(EXPERTS)}")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
+    if cfg.preset is not None and cfg.preset not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)} or null, got {cfg.preset!r}")
     for task in tasks:
-        config = CollectionConfig(
-            task=task,
-            episodes=int(cfg.episodes),
-            first_seed=int(cfg.first_seed),
-            workers=int(cfg.workers),
-            cameras=tuple(cfg.cameras),
-            image_size=int(cfg.image_size),
-            depth=bool(cfg.depth),
-        )
+        common = dict(first_seed=int(cfg.first_seed), workers=int(cfg.workers))
+        if cfg.preset is not None:  # record exactly what the preset's policy observes
+            observation = PRESETS[cfg.preset].model().observation
+            config = CollectionConfig.for_policy(task, int(cfg.episodes), observation, **common)
+        else:
+            config = CollectionConfig(
+                task=task,
+                episodes=int(cfg.episodes),
+                cameras=tuple(cfg.cameras),
+                image_size=int(cfg.image_size),
+                depth=bool(cfg.depth),
+                points=bool(cfg.points),
+                **common,
+            )
         store = out / f"{task}.zarr"
         with tqdm(total=config.episodes, desc=task, disable=not cfg.progress, unit="ep") as bar:
 

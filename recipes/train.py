@@ -1,12 +1,16 @@
 """Offline training of KStar Diffuser (or DP-EE) from a demonstration store.
 
     python recipes/train.py store=data/demos/lift_ball.zarr steps=20000
+    python recipes/train.py preset=image_cpu store=data/demos_image/lift_ball.zarr device=cuda
+    python recipes/train.py preset=image_cpu 'store=[data/a.zarr,data/b.zarr]' \
+        +model.use_language=true   # one policy, two tasks; the instruction tells them apart
     python recipes/train.py store=... +model.use_graph=false +model.use_kinematics=false  # DP-EE
     python recipes/train.py out_dir=outputs/train/run1 resume=latest   # continue a run exactly
     torchrun --standalone --nproc_per_node 2 recipes/train.py store=... out_dir=...  # DDP
 
 Under torchrun each rank trains a DistributedDataParallel replica on its own shard of the
-store's episodes (gloo on CPU, nccl on GPU); batch_size is per rank; rank 0 writes.
+store's episodes (gloo on CPU, nccl with each rank on its LOCAL_RANK GPU); batch_size is per
+rank; rank 0 writes.
 
 Settings: recipes/config/train.yaml (hydra). Writes out_dir/latest.pt (every checkpoint_every
 steps), out_dir/final.pt, out_dir/config.json and TorchRL logger files under out_dir/logs.
@@ -21,6 +25,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from kstar_rl.devices import resolve_device
 from kstar_rl.distributed import init_distributed, shutdown_distributed
 from kstar_rl.training import TrainSettings, train
 
@@ -28,7 +33,7 @@ from kstar_rl.training import TrainSettings, train
 @hydra.main(config_path="config", config_name="train", version_base=None)
 def main(cfg: DictConfig) -> None:
     settings = TrainSettings(**OmegaConf.to_container(cfg, resolve=True))
-    context = init_distributed()
+    context = init_distributed(resolve_device(settings.device))
     try:
         result = train(settings)
     finally:

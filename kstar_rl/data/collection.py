@@ -21,6 +21,7 @@ from kstar_rl.envs import BimanualEnv
 from kstar_rl.envs.controller import ControllerConfig
 from kstar_rl.envs.experts import make_expert, rollout
 from kstar_rl.envs.tasks import make_task
+from kstar_rl.observation import PolicyObservation
 
 MAX_ROUNDS = 100  # give up when this many rounds of seeds commit nothing new
 
@@ -34,6 +35,21 @@ class CollectionConfig:
     cameras: tuple[str, ...] = ()
     image_size: int = 128
     depth: bool = False
+    points: bool = False  # world-frame point images (the vision encoder's point channels)
+
+    @classmethod
+    def for_policy(cls, task: str, episodes: int, observation: PolicyObservation, **kw):
+        """Record what a policy observes (`KStarConfig.observation`): its cameras at its image
+        size with its modalities (depth and points when it reads them)."""
+        return cls(
+            task,
+            episodes,
+            cameras=tuple(observation.cameras),
+            image_size=observation.image_size or cls.image_size,
+            depth=observation.depth,
+            points=observation.points,
+            **kw,
+        )
 
 
 @dataclass
@@ -56,6 +72,7 @@ def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]
                 cameras=config.cameras,
                 image_size=config.image_size,
                 depth=config.depth,
+                points=config.points,
                 record=True,
             )
             _WORKER_ENV.update(config=config, env=env, expert=make_expert(env))

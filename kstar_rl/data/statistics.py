@@ -47,3 +47,33 @@ def as_tensors(stats: dict[str, dict[str, list]]) -> dict[str, dict[str, torch.T
         key: {name: torch.tensor(values[name], dtype=torch.float32) for name in STAT_NAMES}
         for key, values in stats.items()
     }
+
+
+def merge_statistics(
+    statistics: list[dict[str, dict[str, torch.Tensor]]], frames: list[int]
+) -> dict[str, dict[str, torch.Tensor]]:
+    """The statistics of several stores read as one dataset (``frames`` rows each): min of
+    the mins, max of the maxes, frame-weighted mean and pooled std, over the keys that every
+    store has with the same shape."""
+    if len(statistics) != len(frames) or not statistics:
+        raise ValueError("merge_statistics needs one frame count per statistics dict")
+    if len(statistics) == 1:
+        return statistics[0]
+    weights = torch.tensor(frames, dtype=torch.float64)
+    weights = weights / weights.sum()
+    merged = {}
+    for key, first in statistics[0].items():
+        parts = [s.get(key) for s in statistics]
+        if any(p is None or p["min"].shape != first["min"].shape for p in parts):
+            continue
+        stack = {n: torch.stack([p[n].double() for p in parts]) for n in STAT_NAMES}
+        w = weights.reshape(-1, *([1] * first["min"].ndim))
+        mean = (w * stack["mean"]).sum(0)
+        second = (w * (stack["std"].square() + stack["mean"].square())).sum(0)
+        merged[key] = {
+            "min": stack["min"].amin(0).float(),
+            "max": stack["max"].amax(0).float(),
+            "mean": mean.float(),
+            "std": (second - mean.square()).clamp(min=0).sqrt().float(),
+        }
+    return merged

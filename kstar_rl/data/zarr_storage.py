@@ -37,6 +37,7 @@ from kstar_rl.data.encoding import chunk_rows, compressor
 from kstar_rl.data.keyframes import KeyframeRule, discover_keyframes
 from kstar_rl.data.layout import StoreError
 from kstar_rl.data.statistics import array_statistics, as_tensors, is_statistic_key
+from kstar_rl.envs.cameras import MODALITIES
 
 MODES = ("r", "a", "w")
 DEFAULT_CACHE_BYTES = 256 << 20
@@ -233,6 +234,13 @@ class ZarrStorage(Storage):
         """The data keys (nested keys as tuples)."""
         return [layout.path_to_key(p) for p in self._arrays]
 
+    def frame_shape(self, key: str | tuple[str, ...]) -> tuple[int, ...]:
+        """The shape of one frame of ``key`` (``("rgb", "front")`` -> ``(H, W, 3)``)."""
+        path = layout.key_to_path(key)
+        if path not in self._arrays:
+            raise KeyError(f"{self.store_path!r} has no key {key!r}")
+        return tuple(self._arrays[path].shape[1:])
+
     @property
     def n_episodes(self) -> int:
         return len(self._ends)
@@ -308,7 +316,8 @@ class ZarrStorage(Storage):
         self._bump_mutation_revision()
 
     def statistics(self, write: bool = True) -> dict[str, dict[str, torch.Tensor]]:
-        """min / max / mean / std per numeric key (paths like ``"tcp_pose"``).
+        """min / max / mean / std per numeric key (paths like ``"tcp_pose"``); camera images
+        (rgb, depth, points) have none: the vision encoder scales them itself.
 
         Stored statistics are used while they cover every committed frame; otherwise they are
         recomputed by streaming over the store (and written back when ``write`` and writable).
@@ -321,7 +330,7 @@ class ZarrStorage(Storage):
         keys = {
             path: array_statistics(array, len(self))
             for path, array in self._arrays.items()
-            if is_statistic_key(array)
+            if is_statistic_key(array) and path.split("/")[0] not in MODALITIES
         }
         if write and self.mode != "r":
             self._set_info(statistics={"frames": len(self), "keys": keys})

@@ -1,6 +1,8 @@
 """`KStarActor`: the policy as a TensorDict module, from observation to env keyframe action.
 
-Reads ``("observation", key)`` with the keyframe history (``[*batch, T, ...]``: `KeyframeHistory`
+Reads what the policy observes (``model.config.observation``: ``("observation", key)``, the
+cameras' ``("observation", modality, camera)`` and, with language, ``("observation",
+"text_features")``) with the keyframe history (``[*batch, T, ...]``: `KeyframeHistory`
 in an env, `KeyframeWindow` on replay data), writes ``action`` (the next keyframe per arm:
 position, (w, x, y, z) quaternion, gripper, unnormalised: what the env takes), the whole chunk
 ``action_chunk`` ``[*batch, m, 8 * arms]`` and, with the kinematic module,
@@ -21,6 +23,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from kstar_rl.modules.kstar import KStarDiffuser
+from kstar_rl.observation import TEXT_FEATURES_KEY
 
 DETERMINISTIC_TYPES = (ExplorationType.DETERMINISTIC, ExplorationType.MODE)
 
@@ -46,7 +49,11 @@ class KStarActor(TensorDictModuleBase):
         self.model = model
         self.steps, self.sampler, self.seed = steps, sampler, seed
         self.posture_in_action = posture_in_action
-        self.in_keys = [("observation", k) for k in model.required_keys()]
+        seen = model.observation
+        self.in_keys = [("observation", k) for k in seen.low_dim_keys]
+        self.in_keys += [("observation", *k) for k in seen.image_keys]
+        if seen.instruction:
+            self.in_keys.append(("observation", TEXT_FEATURES_KEY))
         self.out_keys = ["action", "action_chunk"]
         if model.config.use_kinematics:
             self.out_keys.append("predicted_joint_pos")
@@ -55,13 +62,16 @@ class KStarActor(TensorDictModuleBase):
         batch = tensordict.batch_size
         observation = tensordict.get("observation")
         flat = observation.reshape(-1) if len(batch) else observation.unsqueeze(0)
+        device = next(self.model.parameters()).device
+        home = tensordict.device or torch.device("cpu")  # the actions go back where obs were
+        flat = flat.to(device)
         generators = None
         if exploration_type() in DETERMINISTIC_TYPES:
-            device = next(self.model.parameters()).device
             rows = flat.shape[0]
             generators = [torch.Generator(device).manual_seed(self.seed) for _ in range(rows)]
         chunk, joints = self.model.sample(flat, self.steps, self.sampler, generators)
-        chunk = chunk.reshape(*batch, *chunk.shape[1:])
+        chunk = chunk.to(home).reshape(*batch, *chunk.shape[1:])
+        joints = None if joints is None else joints.to(home)
         tensordict.set("action_chunk", chunk)
         action = chunk[..., 0, :]
         if joints is not None:

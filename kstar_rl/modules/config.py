@@ -1,9 +1,11 @@
-"""`KStarConfig`: every setting of the policy, with the paper's values as defaults.
+"""`KStarConfig`: every setting of the policy network, with the paper's values as defaults.
 
-Tables B (backbone), C (graph encoder) and D (training) of the supplement; the method's
-decisions in ../shared/paper/method.md. `KStarConfig.cpu()` is the CPU-scale preset
-(low-dimensional observations, smaller widths, 10 DDIM steps); `dp_ee()` switches the graph and
-the kinematic module off (the DP-EE baseline is the same code).
+Tables B (backbone) and C (graph encoder) of the supplement and the method's decisions
+(docs/policy.md). Presets: `paper()` (image mode, six cameras at 256 px, language),
+`image_cpu()` (two cameras at 64 px RGB-D, sized for a 2-core machine) and `cpu()` (low-dim
+observations with object poses). `dp_ee()` switches the graph and the kinematic module off.
+The training values of each preset (Table D for the paper) live with the training settings
+(`kstar_rl.training.PRESETS`), not here. `KStarConfig.observation` is what the policy reads.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from kstar_rl.envs.scene import CAMERAS
+from kstar_rl.observation import JOINT_KEY, PolicyObservation
 
 PAPER_CAMERAS = CAMERAS  # the paper's six views, as the scene names them
 OBSERVATION_MODES = ("low_dim", "image")
@@ -35,6 +38,9 @@ class VisionConfig:
     activation: str = "leaky_relu"
     use_depth: bool = True
     use_points: bool = True  # world-frame xyz as three more input channels
+    # random shift (pad by this many pixels, crop back at a random offset) while training,
+    # the augmentation of image diffusion policies; 0: none
+    shift: int = 0
 
 
 @dataclass(frozen=True)
@@ -43,7 +49,10 @@ class KStarConfig:
     observation_mode: str = "image"
     history: int = 2  # n: previous keyframe observations
     chunk: int = 2  # m: future keyframe actions predicted
-    n_objects: int = 1  # object poses in the low-dim observation
+    n_objects: int = 1  # object poses in the observation, when object_poses is on
+    # privileged state: the objects' poses (from the simulator) as an input; off in every
+    # image preset (the policy sees the objects only through its cameras)
+    object_poses: bool = False
     # observation ranges narrower than this are widened (MinMaxNormalize): a feature the
     # demonstrations hold nearly still must not be magnified into the network's input
     normalize_min_span: float = 0.05
@@ -73,14 +82,8 @@ class KStarConfig:
     sampler: str = "ddpm"
     prediction_type: str = "epsilon"  # what the denoiser predicts: the noise, or the clean chunk
     inference_steps: int = 1  # the supplement's reverse steps; any number works
-    # loss and training (Table D)
+    # loss (Table D; the optimiser's values are training settings)
     loss_lambda: float = 0.9
-    ema_decay: float = 0.999
-    batch_size: int = 64
-    lr: float = 2e-4
-    weight_decay: float = 1e-6
-    warmup_steps: int = 5000
-    train_steps_total: int = 150_000
 
     def __post_init__(self):
         checks = [
@@ -98,6 +101,8 @@ class KStarConfig:
             )
         if not 0.0 <= self.loss_lambda <= 1.0:
             raise ValueError(f"loss_lambda must be in [0, 1], got {self.loss_lambda}")
+        if self.vision.shift < 0:
+            raise ValueError(f"vision.shift must be >= 0 pixels, got {self.vision.shift}")
         if self.inference_steps < 1 or self.inference_steps > self.train_steps:
             raise ValueError(
                 f"inference_steps must be in [1, {self.train_steps}], got {self.inference_steps}"
@@ -113,10 +118,11 @@ class KStarConfig:
 
     @classmethod
     def cpu(cls, **changes) -> KStarConfig:
-        """CPU scale: low-dim observations, single task (no language), 10 DDIM steps, and the
-        denoiser predicting the clean chunk."""
+        """CPU scale: low-dim observations with object poses, single task (no language),
+        10 DDIM steps, and the denoiser predicting the clean chunk."""
         base = dict(
             observation_mode="low_dim",
+            object_poses=True,
             use_language=False,
             vision=VisionConfig(cameras=("front",), image_size=64, layers=2),
             state_hidden=256,
@@ -132,8 +138,41 @@ class KStarConfig:
             # clean-chunk prediction: at CPU training lengths (3k steps) it places keyframes to
             # 0.4 cm where noise prediction is at 1.1-1.9 cm (docs/results.md)
             prediction_type="sample",
-            warmup_steps=500,
-            train_steps_total=20_000,
+        )
+        return cls(**{**base, **changes})
+
+    @classmethod
+    def image_cpu(cls, **changes) -> KStarConfig:
+        """The paper's image setting at a size a 2-core machine trains: front and overhead
+        cameras at 64 px RGB-D (no point channels), no object poses, a 3-layer ViT over
+        8-pixel patches with random-shift augmentation, language off (single task; switch it
+        on for multi-task training), and `cpu()`'s widths and sampler."""
+        base = dict(
+            observation_mode="image",
+            object_poses=False,
+            use_language=False,
+            vision=VisionConfig(
+                cameras=("front", "overhead"),
+                image_size=64,
+                patch_size=8,
+                hidden=64,
+                layers=3,
+                heads=4,
+                mlp=128,
+                use_depth=True,
+                use_points=False,
+                shift=4,
+            ),
+            state_hidden=128,
+            fusion_hidden=256,
+            graph_hidden=64,
+            joint_head_hidden=256,
+            denoiser_hidden=256,
+            denoiser_blocks=3,
+            step_embedding=64,
+            sampler="ddim",
+            inference_steps=10,
+            prediction_type="sample",
         )
         return cls(**{**base, **changes})
 
@@ -144,3 +183,27 @@ class KStarConfig:
     @property
     def timesteps(self) -> int:
         return self.history + 1
+
+    @property
+    def observation(self) -> PolicyObservation:
+        """What this policy reads: low-dim mode the joints, grippers and TCP poses; image mode
+        the grippers and TCP poses plus the configured cameras; either with the objects' poses
+        only when ``object_poses`` is on, the joints whenever the graph or the kinematic module
+        needs them, and the instruction's feature with language on."""
+        state = ["gripper", "tcp_pose"]
+        if self.observation_mode == "low_dim":
+            state.insert(0, JOINT_KEY)
+        if self.object_poses:
+            state.append("object_state")
+        image = self.observation_mode == "image"
+        v = self.vision
+        return PolicyObservation(
+            state=tuple(state),
+            joints=self.use_graph or self.use_kinematics,
+            cameras=v.cameras if image else (),
+            image_size=v.image_size if image else 0,
+            rgb=True,
+            depth=image and v.use_depth,
+            points=image and v.use_points,
+            instruction=self.use_language,
+        )

@@ -42,6 +42,6 @@ class KinematicHead(nn.Module):
         """-> (joint angles ``[B, m, n_joints]``, H_R ``[B, m * arms * 9]``)."""
         raw = self.net(feature).unflatten(-1, (self.chunk, self.n_joints))
         joints = self.joint_middle + self.joint_half_range * torch.tanh(raw)
-        fk = self.kinematics(joints)
+        fk = self.kinematics.on(joints.device)(joints)
         pose = self.codec.encode_pose(fk.tcp_positions.to(feature), fk.tcp_rotations.to(feature))
         return joints, pose.flatten(1)

@@ -11,6 +11,8 @@ Data flow for a batch of observations ``[B, T = history + 1, ...]`` (raw units):
 
 Switches: ``use_graph`` drops H_G, ``use_kinematics`` drops the joint head and H_R (and
 ``loss_kinematic``), ``use_language`` drops the text FiLM. DP-EE is both first switches off.
+What the network reads is ``config.observation`` (`kstar_rl.observation.PolicyObservation`).
+The module follows ``.to(device)`` everywhere, the forward kinematics included.
 """
 
 from __future__ import annotations
@@ -32,11 +34,10 @@ from kstar_rl.modules.kinematic_head import KinematicHead
 from kstar_rl.modules.state import StateEncoder
 from kstar_rl.modules.text import TextEncoder
 from kstar_rl.modules.vision import VisionEncoder
+from kstar_rl.observation import TEXT_FEATURES_KEY
 from kstar_rl.robots import make_robot
 from kstar_rl.transforms import MinMaxNormalize, RobotGraphFeatures
 
-LOW_DIM_KEYS = ("joint_pos", "gripper", "tcp_pose", "object_state")
-PROPRIO_KEYS = ("gripper", "tcp_pose")  # image mode's state input
 POSE_DIM = 7  # position + (w, x, y, z)
 
 
@@ -90,8 +91,11 @@ class KStarDiffuser(nn.Module):
         config: all settings (`KStarConfig`; ``KStarConfig.cpu()`` for CPU scale).
         statistics: `ZarrStorage.statistics()` of the training data (min/max per key); without
             them the joint limits and the robot's workspace bound the inputs.
-        text_encoder: a `TextEncoder` (language on); loaded from ``config.text_model`` if None.
+        text_encoder: a `TextEncoder` (language on); loaded from ``config.text_model`` if None
+            and ``instruction_cache`` is not given.
         instruction: the task instruction whose feature is used when a batch has none.
+        instruction_cache: instruction -> feature computed before (a checkpoint's): with it no
+            text model is loaded until an instruction outside it is asked for.
     """
 
     def __init__(
@@ -100,6 +104,7 @@ class KStarDiffuser(nn.Module):
         statistics: dict | None = None,
         text_encoder: TextEncoder | None = None,
         instruction: str | None = None,
+        instruction_cache: dict[str, torch.Tensor] | None = None,
     ):
         super().__init__()
         self.config = c = config
@@ -124,7 +129,8 @@ class KStarDiffuser(nn.Module):
         self.normalizer = MinMaxNormalize(bounds, min_span=c.normalize_min_span)
         self.codec = ActionCodec(*action_position_bounds(bounds["tcp_pose"], statistics))
 
-        state_keys = LOW_DIM_KEYS if c.observation_mode == "low_dim" else PROPRIO_KEYS
+        self.observation = c.observation
+        state_keys = self.observation.state
         frame_dims = {k: int(np.prod(self.frame_shapes[k])) for k in state_keys}
         self.state_encoder = StateEncoder(frame_dims, c.timesteps, c.state_hidden)
         observation_dim = self.state_encoder.out_dim
@@ -132,16 +138,14 @@ class KStarDiffuser(nn.Module):
         if c.observation_mode == "image":
             self.vision = VisionEncoder(c.vision, torch.as_tensor(robot.workspace))
             observation_dim += self.vision.out_dim
-        text = None
-        if c.use_language:
-            text = text_encoder or TextEncoder.load(c.text_model)
-            if text.out_dim != c.text_dim:
-                raise ValueError(
-                    f"the text encoder gives {text.out_dim} features, "
-                    f"config.text_dim is {c.text_dim}"
-                )
         # kept out of the module tree: frozen, and only its cached features are saved
-        object.__setattr__(self, "text_encoder", text)
+        object.__setattr__(self, "text_encoder", None)
+        self.instruction_cache: dict[str, torch.Tensor] = {
+            k: torch.as_tensor(v, dtype=torch.float32).reshape(c.text_dim)
+            for k, v in (instruction_cache or {}).items()
+        }
+        if c.use_language and (text_encoder is not None or instruction_cache is None):
+            self._attach_text_encoder(text_encoder)
         self.register_buffer("instruction_features", torch.zeros(c.text_dim))
         self.instruction = None
         if instruction is not None:
@@ -177,18 +181,37 @@ class KStarDiffuser(nn.Module):
         self.diffusion = ChunkDiffusion(c.train_steps, c.beta_schedule, c.prediction_type)
 
     # -- language --------------------------------------------------------------------------
-    def set_instruction(self, instruction: str) -> None:
-        """Compute (once, frozen CLIP) and keep the feature of the task instruction."""
-        if self.text_encoder is None:
+    def _attach_text_encoder(self, text_encoder: TextEncoder | None = None) -> TextEncoder:
+        c = self.config
+        text = text_encoder or TextEncoder.load(c.text_model)
+        if text.out_dim != c.text_dim:
+            raise ValueError(
+                f"the text encoder gives {text.out_dim} features, config.text_dim is {c.text_dim}"
+            )
+        object.__setattr__(self, "text_encoder", text)
+        return text
+
+    def instruction_feature(self, instruction: str) -> torch.Tensor:
+        """The frozen CLIP feature ``[text_dim]`` of ``instruction``: computed once, then read
+        from ``instruction_cache`` (which checkpoints keep, so evaluation needs no text model)."""
+        if not self.config.use_language:
             raise ValueError("language is off (config.use_language=False): no instruction")
-        self.instruction_features.copy_(self.text_encoder.encode([instruction])[0])
+        if instruction not in self.instruction_cache:
+            text = self.text_encoder or self._attach_text_encoder()
+            self.instruction_cache[instruction] = text.encode([instruction])[0].float().cpu()
+        return self.instruction_cache[instruction]
+
+    def set_instruction(self, instruction: str) -> None:
+        """Keep the feature of the task instruction, used for batches without
+        ``("observation", "text_features")``."""
+        self.instruction_features.copy_(self.instruction_feature(instruction))
         self.instruction = instruction
 
     def _text(self, observation: TensorDictBase) -> torch.Tensor | None:
         if not self.config.use_language:
             return None
-        if "text_features" in observation.keys():
-            return observation.get("text_features").float()
+        if TEXT_FEATURES_KEY in observation.keys():
+            return observation.get(TEXT_FEATURES_KEY).float()
         if self.instruction is None:
             raise KeyError(
                 "language is on but the batch has no ('observation', 'text_features') and no "
@@ -198,10 +221,8 @@ class KStarDiffuser(nn.Module):
 
     # -- inputs ----------------------------------------------------------------------------
     def required_keys(self) -> list[str]:
-        keys = list(self.state_encoder.keys)
-        if (self.config.use_graph or self.config.use_kinematics) and "joint_pos" not in keys:
-            keys.append("joint_pos")
-        return keys
+        """The low-dimensional observation keys read (``config.observation``)."""
+        return list(self.observation.low_dim_keys)
 
     def validate(self, observation: TensorDictBase) -> None:
         """Raise naming the key when the observation is missing, misshapen or not finite."""
@@ -231,13 +252,14 @@ class KStarDiffuser(nn.Module):
             normalised.set(key, self.normalizer.normalize(key, observation.get(key).float()))
         h = self.state_encoder(normalised)
         if self.vision is not None:
-            newest = {
-                group: {n: observation.get((group, n))[:, -1] for n in self.config.vision.cameras}
-                for group in ("rgb", "depth", "points")
-                if group in observation.keys()
-            }
-            if "rgb" not in newest:
-                raise KeyError("image mode needs ('observation', 'rgb', <camera>) for every camera")
+            newest: dict[str, dict] = {}
+            for modality, camera in self.observation.image_keys:
+                if (modality, camera) not in observation.keys(include_nested=True):
+                    raise KeyError(
+                        f"image mode needs ('observation', {modality!r}, {camera!r}): the policy "
+                        f"observes {list(self.observation.image_keys)}"
+                    )
+                newest.setdefault(modality, {})[camera] = observation.get((modality, camera))[:, -1]
             h = torch.cat(
                 [h, self.vision(newest["rgb"], newest.get("depth"), newest.get("points"))], -1
             )
@@ -271,7 +293,11 @@ class KStarDiffuser(nn.Module):
         if not torch.isfinite(action).all():
             raise ValueError("'action' holds NaN or inf")
         pad = batch.get("action_is_pad", None)
-        valid = torch.ones(action.shape[:2]) if pad is None else (~pad.bool()).float()
+        valid = (
+            torch.ones(action.shape[:2], device=action.device)
+            if pad is None
+            else (~pad.bool()).float()
+        )
         valid = valid.to(action.device).unsqueeze(-1)
         clean = self.codec.encode(action.float())
         noisy, noise, step = self.diffusion.add_noise(clean, generator)

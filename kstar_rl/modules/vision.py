@@ -3,7 +3,9 @@
 Each camera's image is split into ``patch x patch`` patches; a patch's channels are RGB (3),
 optionally depth (1) and the world-frame point coordinates (3), so geometry enters as input
 channels. Tokens of all views share one transformer, with learned position and view
-embeddings; the output is the mean token (the visual feature H_V).
+embeddings; the output is the mean token (the visual feature H_V). In training mode each view
+is shifted by up to ``config.shift`` pixels (edge-padded, cropped back at a random offset), the
+random-shift augmentation of image diffusion policies (DrQ, Diffusion Policy's crops).
 """
 
 from __future__ import annotations
@@ -15,6 +17,20 @@ from kstar_rl.modules.config import VisionConfig
 from kstar_rl.modules.layers import activation
 
 RGB_SCALE = 255.0
+
+
+def random_shift(images: torch.Tensor, pad: int) -> torch.Tensor:
+    """``[N, C, H, W]`` images, each moved by its own integer offset in ``[-pad, pad]`` pixels
+    along both axes (edges repeated): same content, jittered framing."""
+    n, _, h, w = images.shape
+    padded = nn.functional.pad(images, (pad, pad, pad, pad), mode="replicate")
+    device = images.device
+    dy, dx = torch.randint(0, 2 * pad + 1, (2, n, 1), device=device)
+    rows = torch.arange(h, device=device) + dy  # [N, H]
+    cols = torch.arange(w, device=device) + dx  # [N, W]
+    index = torch.arange(n, device=device)[:, None, None]
+    shifted = padded.permute(0, 2, 3, 1)[index, rows[:, :, None], cols[:, None, :]]
+    return shifted.permute(0, 3, 1, 2)
 
 
 class VisionEncoder(nn.Module):
@@ -59,14 +75,21 @@ class VisionEncoder(nn.Module):
                 )
             parts = [image.float() / RGB_SCALE * 2 - 1]
             if c.use_depth:
+                if depth is None or name not in depth:
+                    raise KeyError(f"use_depth is on but no depth image of {name!r} was given")
                 parts.append(depth[name].float().unsqueeze(-1))
             if c.use_points:
+                if points is None or name not in points:
+                    raise KeyError(f"use_points is on but no point image of {name!r} was given")
                 low, high = self.workspace
                 parts.append(2 * (points[name].float() - low) / (high - low) - 1)
             views.append(torch.cat(parts, -1).permute(0, 3, 1, 2))
         x = torch.stack(views, 1)  # [B, V, C, H, W]
         b, v = x.shape[:2]
-        tokens = self.patchify(x.flatten(0, 1)).flatten(2).transpose(1, 2)  # [B*V, P, D]
+        x = x.flatten(0, 1)
+        if self.training and c.shift:
+            x = random_shift(x, c.shift)
+        tokens = self.patchify(x).flatten(2).transpose(1, 2)  # [B*V, P, D]
         tokens = tokens.unflatten(0, (b, v)) + self.position + self.view
         encoded = self.transformer(tokens.flatten(1, 2))
         return self.norm(encoded.mean(1))

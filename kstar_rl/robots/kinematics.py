@@ -89,6 +89,17 @@ class Kinematics:
         """A copy on another dtype/device (the chain is not a ``torch.nn.Module``)."""
         return Kinematics(self.robot, dtype or self.dtype, device or self.device)
 
+    def on(self, device: torch.device | str) -> Kinematics:
+        """This kinematics on ``device``: itself, or a copy made on first use and kept, so a
+        module holding it follows its tensors to a GPU without rebuilding the chain per call."""
+        device = torch.device(device)
+        if device == self.device or (device.type == self.device.type == "cpu"):
+            return self
+        copies = self.__dict__.setdefault("_copies", {})
+        if device not in copies:
+            copies[device] = self.to(device=device)
+        return copies[device]
+
     def __call__(self, joint_angles: torch.Tensor) -> FKResult:
         q = torch.as_tensor(joint_angles, dtype=self.dtype, device=self.device)
         n = self.robot.n_joints
@@ -100,7 +111,9 @@ class Kinematics:
         batch = q.shape[:-1]
         q = q.reshape(-1, n)
         full = q.new_zeros(q.shape[0], self._n_chain_joints).index_copy(1, self._joint_index, q)
-        transforms = self.chain.forward_kinematics_tensor(full)  # [frames, B, 4, 4]
+        # full precision under mixed-precision autocast: millimetres matter here
+        with torch.autocast(self.device.type, enabled=False):
+            transforms = self.chain.forward_kinematics_tensor(full)  # [frames, B, 4, 4]
         joints = transforms[self._joint_frames, :, :3, 3].transpose(0, 1)
         tcp = transforms[self._tcp_frames].transpose(0, 1)
         return FKResult(

@@ -54,7 +54,9 @@ class RobotGraphFeatures(Transform):
                 f"(T = history + 1 timesteps of {self.robot.name} joints), "
                 f"got {tuple(joint_angles.shape)}"
             )
-        features = self.graph.features_from_joint_angles(joint_angles, self.kinematics)
+        features = self.graph.features_from_joint_angles(
+            joint_angles, self.kinematics.on(joint_angles.device)
+        )
         return features.to(joint_angles.dtype)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):

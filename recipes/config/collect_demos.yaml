@@ -5,9 +5,12 @@ episodes: 100         # successful episodes per task
 out: data/demos       # each task goes to <out>/<task>.zarr
 workers: 1            # rollout processes
 first_seed: 0         # seeds are tried upward from here (evaluation uses 100000+)
+preset: null          # cpu, image_cpu or paper: record what that policy observes (the
+                      # four settings below are then ignored)
 cameras: []           # e.g. [front, overhead]; none: low-dim observations only
 image_size: 128
-depth: false
+depth: false          # metric depth images
+points: false         # world-frame point images (the vision encoder's point channels)
 progress: true
 
 hydra:

@@ -1,15 +1,23 @@
-# recipes/train.py — offline training from a demonstration store (python recipes/train.py --help)
-# Paper values (Table D): batch 64, AdamW lr 2e-4, weight decay 1e-6, cosine schedule with 5k
-# warmup, 150k steps. The CPU preset below: 20k steps, 500 warmup; model = KStarConfig.cpu(...)
-store: data/demos/lift_ball.zarr
+# recipes/train.py — offline training from demonstration stores (python recipes/train.py --help)
+# A preset chooses the policy and its training values (kstar_rl/training/settings.py, PRESETS):
+#   cpu        low-dim with object poses; 20k steps, batch 64, lr 2e-4, 500 warmup
+#   image_cpu  front + overhead 64 px RGB-D, no object poses; 6k steps, batch 32, lr 3e-4
+#   paper      six 256 px RGB-D+points cameras, language; Table D: 150k steps, batch 64,
+#              AdamW lr 2e-4, weight decay 1e-6, cosine with 5k warmup
+# Every null below takes the preset's value.
+store: data/demos/lift_ball.zarr   # or a list of stores: multi-task training
+preset: cpu
 out_dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
-steps: 20000
-batch_size: 64
-lr: 2.0e-4
-weight_decay: 1.0e-6
-warmup_steps: 500
-ema_decay: 0.999
+steps: null
+batch_size: null
+lr: null
+weight_decay: null
+warmup_steps: null
+ema_decay: null
 seed: 0
+device: auto          # auto (a GPU when there is one), cpu, cuda, cuda:N
+precision: fp32       # fp32, or bf16 autocast
+compile: false        # torch.compile the network's blocks
 log_every: 50
 checkpoint_every: 1000
 eval_every: 0         # evaluate the EMA policy every so many steps (0: never)
@@ -20,7 +28,8 @@ stop_after: null      # end this run after so many steps; resume=latest goes on
 progress: true
 action_source: command  # action labels: the keyframes the expert sent, or "measured" TCP poses
 anchor_last: false    # also train on each episode's last keyframe, holding it (tasks scored on a hold)
-model: {}             # KStarConfig.cpu() overrides, e.g. +model.use_graph=false +model.history=0
+model: {}             # overrides of the preset's KStarConfig, e.g. +model.use_graph=false
+                      # +model.history=0 +model.use_language=true +model.vision.shift=0
 
 hydra:
   run:

@@ -7,6 +7,7 @@ import torch
 
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss, VisionConfig
 from kstar_rl.modules.example_batch import policy_batch
+from kstar_rl.training import PRESETS
 
 SWITCHES = [
     dict(),
@@ -121,12 +122,33 @@ def test_config_validation():
     paper = KStarConfig.paper()
     assert (paper.vision.patch_size, paper.vision.hidden, paper.vision.layers) == (16, 64, 6)
     assert (paper.graph_layers, paper.graph_hidden, paper.film_layers) == (4, 128, 3)
-    assert (paper.lr, paper.weight_decay, paper.batch_size, paper.loss_lambda) == (
-        2e-4,
-        1e-6,
-        64,
-        0.9,
+    assert paper.loss_lambda == 0.9
+    table_d = PRESETS["paper"]  # the optimiser's values live with the training settings
+    assert (table_d.lr, table_d.weight_decay, table_d.batch_size) == (2e-4, 1e-6, 64)
+    assert (table_d.warmup_steps, table_d.steps) == (5000, 150_000)
+    assert PRESETS["paper"].model() == paper
+
+
+def test_what_each_preset_observes():
+    """Object poses only where asked for; image presets read grippers and TCP poses beside the
+    cameras, never object poses; the joints only for the graph and the kinematic module."""
+    low_dim = KStarConfig.cpu().observation
+    assert low_dim.state == ("joint_pos", "gripper", "tcp_pose", "object_state")
+    assert not low_dim.cameras
+    assert KStarConfig.cpu(object_poses=False).observation.state == (
+        "joint_pos",
+        "gripper",
+        "tcp_pose",
     )
+    for image in (KStarConfig.image_cpu(), KStarConfig.paper()):
+        seen = image.observation
+        assert seen.state == ("gripper", "tcp_pose") and seen.joints
+        assert seen.cameras == image.vision.cameras and seen.depth
+        assert "object_state" not in seen.low_dim_keys
+    assert KStarConfig.paper().observation.points and KStarConfig.paper().observation.instruction
+    small = KStarConfig.image_cpu().observation
+    assert (small.image_size, small.points, len(small.cameras)) == (64, False, 2)
+    assert KStarConfig.image_cpu().dp_ee().observation.low_dim_keys == ("gripper", "tcp_pose")
 
 
 def test_commanded_positions_past_the_reached_ones_are_not_clipped():

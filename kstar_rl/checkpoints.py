@@ -1,0 +1,93 @@
+"""Checkpoints: writing them atomically, reading them on any device, and the policy they hold.
+
+A checkpoint is a plain dict of tensors, numbers and strings (``torch.load(...,
+weights_only=True)`` reads it): the model's config and statistics as JSON, the weights and
+their EMA, the optimiser and schedule, the step, the RNG streams, the stores it was trained on
+and, with language on, the text feature of every instruction it saw (``instructions``), so
+that evaluation needs no text model. Tensors are saved from whatever device trained them and
+always loaded onto the CPU first; `load_policy` then moves the policy where it is asked.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import torch
+
+from kstar_rl.data.statistics import as_tensors
+from kstar_rl.devices import resolve_device
+from kstar_rl.modules import KStarConfig, KStarDiffuser, VisionConfig
+
+CHECKPOINT_FORMAT = 1
+
+
+def config_to_dict(config: KStarConfig) -> dict:
+    out = dataclasses.asdict(config)
+    out["vision"]["cameras"] = list(out["vision"]["cameras"])
+    return out
+
+
+def config_from_dict(values: dict) -> KStarConfig:
+    """The config of a checkpoint; fields it predates take their defaults, except that
+    low-dim policies trained before ``object_poses`` existed did read the object poses, and
+    training values once kept in the model config are ignored."""
+    values = dict(values)
+    vision = dict(values.pop("vision"))
+    vision["cameras"] = tuple(vision["cameras"])
+    values.setdefault("object_poses", values.get("observation_mode") == "low_dim")
+    known = {f.name for f in dataclasses.fields(KStarConfig)}
+    known_vision = {f.name for f in dataclasses.fields(VisionConfig)}
+    vision = {k: v for k, v in vision.items() if k in known_vision}
+    return KStarConfig(
+        vision=VisionConfig(**vision), **{k: v for k, v in values.items() if k in known}
+    )
+
+
+def statistics_to_lists(statistics: dict) -> dict:
+    return {k: {n: v.tolist() for n, v in s.items()} for k, s in statistics.items()}
+
+
+def save_checkpoint(path: str | Path, state: dict) -> None:
+    """Atomic: written next to the target, then renamed over it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".partial")
+    torch.save(state, partial)
+    partial.replace(path)
+
+
+def load_checkpoint(path: str | Path) -> dict:
+    """The checkpoint's dict, every tensor on the CPU."""
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(
+            f"{path}: checkpoint format {state.get('format')!r}, expected {CHECKPOINT_FORMAT}"
+        )
+    return state
+
+
+def checkpoint_stores(state: dict) -> list[str]:
+    """The stores a checkpoint was trained on (one, or several for multi-task training)."""
+    if "stores" in state:
+        return list(json.loads(state["stores"]))
+    return [state["store"]]
+
+
+def load_policy(path: str | Path, use_ema: bool = True, device: str = "cpu") -> KStarDiffuser:
+    """The (EMA) model of a checkpoint in eval mode on ``device`` ("auto", "cpu", "cuda:1"),
+    with the instruction features it was trained with (no text model needed for them)."""
+    state = load_checkpoint(path)
+    config = config_from_dict(json.loads(state["config"]))
+    instructions = json.loads(state.get("instructions", "{}"))
+    model = KStarDiffuser(
+        config,
+        statistics=as_tensors(json.loads(state["statistics"])),
+        instruction_cache={k: torch.tensor(v) for k, v in instructions.items()}
+        if config.use_language
+        else None,
+    )
+    weights = state["ema"] if use_ema else state["model"]
+    model.load_state_dict(weights)
+    return model.to(resolve_device(device)).eval()

@@ -1,0 +1,342 @@
+"""Offline training of the KStar Diffuser from demonstration stores, with exact resume.
+
+`train(settings)` is the loop behind ``recipes/train.py``, in four pieces: `build_run` (stores,
+replay buffer of keyframe windows, `KStarDiffuserLoss`, AdamW with a cosine schedule and
+warmup, EMA of the weights, all on the settings' device), `restore` (a checkpoint's weights,
+EMA, optimiser, schedule, step and RNG streams), `train_step` (one update, optionally under bf16
+autocast) and `save` (a checkpoint). Resuming continues the loss curve exactly as without the
+interruption (tests/recipes/test_train_eval.py). Before the first step every store is checked
+against what the policy observes (`PolicyObservation.check_store`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from diffusers.optimization import get_cosine_schedule_with_warmup
+from torch.nn.parallel import DistributedDataParallel
+from torchrl.record.loggers import get_logger
+from tqdm import tqdm
+
+from kstar_rl.checkpoints import (
+    CHECKPOINT_FORMAT,
+    config_to_dict,
+    load_checkpoint,
+    save_checkpoint,
+    statistics_to_lists,
+)
+from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
+from kstar_rl.data.mixed import MixedReplayBuffer
+from kstar_rl.data.statistics import merge_statistics
+from kstar_rl.devices import autocast, resolve_device
+from kstar_rl.distributed import (
+    DistributedContext,
+    gather_objects,
+    init_distributed,
+    mean_over_ranks,
+    replicas_agree,
+)
+from kstar_rl.evaluation import evaluate
+from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
+from kstar_rl.observation import TEXT_FEATURES_KEY
+from kstar_rl.training.settings import TrainSettings
+from kstar_rl.transforms import InstructionFeatures
+
+# logged every log_every steps; the first two are the loss terms, whose sum is trained
+LOGGED = ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse")
+COMPILED_BLOCKS = ("state_encoder", "vision", "fusion", "graph_encoder", "denoiser")
+
+
+@dataclass
+class Run:
+    """Everything one training run holds between steps."""
+
+    settings: TrainSettings
+    context: DistributedContext
+    device: torch.device
+    out: Path
+    stores: list[ZarrStorage]
+    tasks: list[str]
+    config: KStarConfig
+    statistics: dict
+    model: KStarDiffuser
+    trainer: torch.nn.Module
+    ema: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    schedule: object
+    buffer: MixedReplayBuffer
+    step: int = 0
+    losses: list = field(default_factory=list)
+    evaluations: list = field(default_factory=list)
+    agree: bool = True
+
+
+def open_stores(settings: TrainSettings) -> tuple[list[ZarrStorage], str, int]:
+    """The training stores, their common robot and object count (a mismatch is an error)."""
+    stores = [ZarrStorage(path, cache=True) for path in settings.stores]
+    robots = {s.attributes["robot"] for s in stores}
+    if len(robots) != 1:
+        raise ValueError(f"the stores hold different robots {sorted(robots)}: train one at a time")
+    objects = {s.frame_shape("object_state")[0] for s in stores if "object_state" in s.keys}
+    return stores, robots.pop(), min(objects) if objects else 1
+
+
+def batch_keys(config: KStarConfig) -> list:
+    """The keys of a training batch for ``config``: what it observes, and the targets."""
+    seen = config.observation
+    keys = [("observation", k) for k in seen.low_dim_keys]
+    keys += [("observation", *k) for k in seen.image_keys]
+    if seen.instruction:
+        keys.append(("observation", TEXT_FEATURES_KEY))
+    return [*keys, "action", "target_joint_pos", "action_is_pad", "history_is_pad"]
+
+
+def build_run(settings: TrainSettings) -> Run:
+    """Stores checked against the policy, model, optimiser, EMA and batches, on the device."""
+    device = resolve_device(settings.device)
+    context = init_distributed(device)
+    out = Path(settings.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stores, robot, n_objects = open_stores(settings)
+    config = settings.model_config(robot, n_objects)
+    for storage in stores:  # before any step: a store without what the policy reads fails here
+        config.observation.check_store(storage)
+        if config.object_poses and storage.frame_shape("object_state")[0] != config.n_objects:
+            raise ValueError(
+                f"{storage.store_path} has {storage.frame_shape('object_state')[0]} object "
+                f"pose(s), the policy reads {config.n_objects} (model.n_objects)"
+            )
+    statistics = merge_statistics(
+        [s.statistics(write=False) for s in stores], [len(s) for s in stores]
+    )
+    torch.manual_seed(settings.seed)
+    model = KStarDiffuser(config, statistics=statistics)
+    tasks = [s.attributes["task"] for s in stores]
+    per_store = [[] for _ in stores]
+    if config.use_language:
+        for transforms, storage in zip(per_store, stores, strict=True):
+            feature = model.instruction_feature(storage.attributes["instruction"])
+            transforms.append(InstructionFeatures(feature))
+    model.to(device)
+    if settings.compile:
+        for name in COMPILED_BLOCKS:
+            block = getattr(model, name, None)
+            if block is not None:
+                block.compile()
+    loss_fn = KStarDiffuserLoss(model)
+    trainer = loss_fn
+    if context.enabled:
+        ids = [device.index] if device.type == "cuda" else None
+        trainer = DistributedDataParallel(loss_fn, device_ids=ids)
+    if context.rank:  # same initial weights everywhere, different noise per rank
+        torch.manual_seed(settings.seed + context.rank)
+    ema = make_ema(model, settings.ema_decay)
+    optimizer = torch.optim.AdamW(
+        model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay
+    )
+    schedule = get_cosine_schedule_with_warmup(optimizer, settings.warmup_steps, settings.steps)
+    buffers = [
+        keyframe_replay_buffer(
+            storage,
+            batch_size=settings.batch_size,
+            history=config.history,
+            chunk=config.chunk,
+            observation_keys=config.observation.low_dim_keys,
+            transforms=transforms,
+            shard=(context.rank, context.world_size),
+            action_source=settings.action_source,
+            anchor_last=settings.anchor_last,
+        )
+        for storage, transforms in zip(stores, per_store, strict=True)
+    ]
+    buffer = MixedReplayBuffer(buffers, settings.batch_size, batch_keys(config))
+    return Run(
+        settings, context, device, out, stores, tasks, config, statistics, model, trainer,
+        ema, optimizer, schedule, buffer,
+    )  # fmt: skip
+
+
+def restore(run: Run, path: str | Path) -> None:
+    """Continue ``run`` from a checkpoint, exactly (weights, EMA, optimiser, schedule, step,
+    losses, evaluations and this rank's RNG streams)."""
+    state = load_checkpoint(path)
+    run.model.load_state_dict(state["model"])
+    run.ema.module.load_state_dict(state["ema"])
+    run.ema.n_averaged.fill_(int(state["ema_count"]))
+    run.optimizer.load_state_dict(state["optimizer"])  # moves its state to the params' device
+    run.schedule.load_state_dict(state["schedule"])
+    run.step = int(state["step"])
+    run.losses = [tuple(x) for x in json.loads(state["losses"])]
+    run.evaluations = [tuple(x) for x in json.loads(state["evaluations"])]
+    ranks = state.get("rng_by_rank", [state["rng"]])
+    if len(ranks) != run.context.world_size:
+        raise ValueError(
+            f"{path} was written by {len(ranks)} rank(s), resuming with "
+            f"{run.context.world_size}: the sampling streams cannot continue exactly"
+        )
+    torch.set_rng_state(ranks[run.context.rank])
+    if run.device.type == "cuda" and "cuda_rng" in state:
+        torch.cuda.set_rng_state(state["cuda_rng"], run.device)
+
+
+def train_step(run: Run, batch) -> dict:
+    """One optimiser update on ``batch``; returns the loss terms (detached)."""
+    with autocast(run.device, run.settings.precision):
+        losses = run.trainer(batch.to(run.device, non_blocking=True))
+        total = losses["loss_diffusion"] + losses["loss_kinematic"]
+    value = total.item()
+    if not math.isfinite(value):
+        raise FloatingPointError(f"loss is {value} at step {run.step}: stopping before it spreads")
+    run.optimizer.zero_grad()
+    total.backward()
+    run.optimizer.step()
+    run.schedule.step()
+    run.ema.update_parameters(run.model)
+    run.step += 1
+    run.losses.append((run.step, value))
+    return {k: losses[k].detach() for k in LOGGED}
+
+
+def save(run: Run, name: str) -> Path:
+    """Write ``out_dir/name``. Collective (every rank calls it); rank 0 writes."""
+    path = run.out / name
+    rng_by_rank = gather_objects(torch.get_rng_state(), run.context)
+    run.agree = replicas_agree(run.model, run.context)
+    if not run.agree:
+        raise RuntimeError(f"step {run.step}: the data-parallel replicas' weights differ")
+    if not run.context.is_main:
+        return path
+    cpu = lambda weights: {k: v.detach().cpu() for k, v in weights.items()}  # noqa: E731
+    instructions = {k: v.tolist() for k, v in run.model.instruction_cache.items()}
+    save_checkpoint(
+        path,
+        {
+            "format": CHECKPOINT_FORMAT,
+            "config": json.dumps(config_to_dict(run.config)),
+            "statistics": json.dumps(statistics_to_lists(run.statistics)),
+            "store": run.settings.stores[0],
+            "stores": json.dumps(run.settings.stores),
+            "instructions": json.dumps(instructions),
+            "model": cpu(run.model.state_dict()),
+            "ema": cpu(_ema_weights(run.ema)),
+            "ema_count": int(run.ema.n_averaged),
+            "optimizer": run.optimizer.state_dict(),
+            "schedule": run.schedule.state_dict(),
+            "step": run.step,
+            "losses": json.dumps(run.losses),
+            "evaluations": json.dumps(run.evaluations),
+            "rng": torch.get_rng_state(),
+            **({"rng_by_rank": rng_by_rank} if run.context.enabled else {}),
+            **(
+                {"cuda_rng": torch.cuda.get_rng_state(run.device)}
+                if run.device.type == "cuda"
+                else {}
+            ),
+        },
+    )
+    return path
+
+
+def _ema_weights(ema) -> dict:
+    return {
+        k.removeprefix("module."): v for k, v in ema.state_dict().items() if k.startswith("module.")
+    }
+
+
+def evaluate_run(run: Run) -> tuple[float, dict[str, float]]:
+    """The EMA policy on every training task (seeded noise: the training RNG is untouched);
+    returns the mean success rate over the tasks and the rate of each."""
+    rates = {}
+    for task in run.tasks:
+        report = evaluate(run.ema.module, task, run.settings.eval_episodes, video_episodes=0)
+        rates[task] = report.success_rate
+    run.ema.module.train()
+    return sum(rates.values()) / len(rates), rates
+
+
+def train(settings: TrainSettings) -> dict:
+    """Train; returns {"checkpoint": path, "losses": [(step, loss)], "evaluations":
+    [(step, mean success rate over the tasks)], "seconds": s, "rank", "world_size",
+    "episodes" (this rank's shard, per store), "replicas_agree", "device"}.
+
+    Under ``torchrun`` (see `kstar_rl.distributed`) every rank trains a `DistributedDataParallel`
+    replica on its own shard of the stores' episodes with ``batch_size`` windows per rank; rank
+    0 writes the checkpoints and logs (losses averaged over the ranks) and runs the
+    evaluations, and the replicas' weights are compared at every checkpoint (a mismatch stops
+    the run).
+    """
+    run = build_run(settings)
+    resume = settings.resume
+    if resume == "latest":
+        resume = str(run.out / "latest.pt") if (run.out / "latest.pt").exists() else None
+    if resume:
+        restore(run, resume)
+    context = run.context
+    logger = (
+        get_logger(settings.logger, logger_name=str(run.out / "logs"), experiment_name="train")
+        if settings.logger and context.is_main
+        else None
+    )
+    started = time.perf_counter()
+    last = settings.steps if settings.stop_after is None else settings.stop_after + run.step
+    last = min(settings.steps, last)
+    bar = tqdm(
+        total=settings.steps,
+        initial=run.step,
+        disable=not (settings.progress and context.is_main),
+        unit="step",
+    )
+    run.model.train()
+    while run.step < last:
+        losses = train_step(run, run.buffer.sample())
+        step = run.step
+        bar.update(1)
+        if step % settings.log_every == 0 or step == settings.steps:
+            # every rank takes part; the logs show the mean over the ranks' shards
+            logged = mean_over_ranks(torch.stack([losses[k] for k in LOGGED]).float(), context)
+            lr = run.schedule.get_last_lr()[0]
+            bar.set_postfix(loss=f"{logged[:2].sum():.4f}", lr=f"{lr:.1e}")
+            if logger is not None:
+                for key, mean in zip(LOGGED, logged.tolist(), strict=True):
+                    logger.log_scalar(key, mean, step=step)
+                logger.log_scalar("lr", lr, step=step)
+        if settings.eval_every and step % settings.eval_every == 0 and context.is_main:
+            mean, rates = evaluate_run(run)
+            run.evaluations.append((step, mean))
+            bar.write(f"step {step}: success {mean:.0%} over {settings.eval_episodes} episodes")
+            if logger is not None:
+                logger.log_scalar("eval_success_rate", mean, step=step)
+                if len(rates) > 1:
+                    for task, rate in rates.items():
+                        logger.log_scalar(f"eval_success_rate/{task}", rate, step=step)
+        if step % settings.checkpoint_every == 0:
+            save(run, "latest.pt")
+    bar.close()
+    result = {
+        "checkpoint": str(save(run, "latest.pt")),
+        "losses": run.losses,
+        "evaluations": run.evaluations,
+        "seconds": time.perf_counter() - started,
+        "rank": context.rank,
+        "world_size": context.world_size,
+        "episodes": run.buffer.episodes()[0] if len(run.stores) == 1 else run.buffer.episodes(),
+        "replicas_agree": run.agree,
+        "device": str(run.device),
+    }
+    if run.step < settings.steps:  # stopped early: resume with resume="latest"
+        return result
+    result["checkpoint"] = str(save(run, "final.pt"))
+    if context.is_main:
+        (run.out / "config.json").write_text(
+            json.dumps(
+                {"settings": dataclasses.asdict(settings), "model": config_to_dict(run.config)},
+                indent=1,
+            )
+        )
+    return result

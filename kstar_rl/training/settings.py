@@ -1,0 +1,119 @@
+"""`TrainSettings` and the presets: the one home of every training value.
+
+A preset names a policy configuration (`KStarConfig.cpu`, `.image_cpu`, `.paper`) together
+with the training values that go with it (Table D of the supplement for ``paper``). A setting
+left ``None`` takes its preset's value; ``recipes/config/train.yaml`` only chooses a preset and
+overrides what it names.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from kstar_rl.devices import PRECISIONS
+from kstar_rl.modules import KStarConfig, VisionConfig
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A policy configuration and the optimisation values it is trained with."""
+
+    model: Callable[..., KStarConfig]
+    steps: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+    warmup_steps: int
+    ema_decay: float
+
+
+PRESETS: dict[str, Preset] = {
+    # low-dim with object poses; 20k steps at 64 (the CPU tables train 3000, docs/results.md)
+    "cpu": Preset(KStarConfig.cpu, 20_000, 64, 2e-4, 1e-6, 500, 0.999),
+    # two 64 px RGB-D cameras; one Panda cell in about 20 minutes on 2 cores
+    "image_cpu": Preset(KStarConfig.image_cpu, 6_000, 32, 3e-4, 1e-6, 300, 0.999),
+    # the supplement's Table D
+    "paper": Preset(KStarConfig.paper, 150_000, 64, 2e-4, 1e-6, 5_000, 0.999),
+}
+PRESET_FIELDS = ("steps", "batch_size", "lr", "weight_decay", "warmup_steps", "ema_decay")
+
+
+@dataclass
+class TrainSettings:
+    """Every setting of `train`; ``None`` means the preset's value (`PRESETS`).
+
+    ``store`` is one store path or a list of them (multi-task: batches mix the stores, and the
+    instruction of each store tells the tasks apart when language is on).
+    """
+
+    store: str | list[str]
+    out_dir: str
+    preset: str = "cpu"
+    steps: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    weight_decay: float | None = None
+    warmup_steps: int | None = None
+    ema_decay: float | None = None
+    seed: int = 0
+    device: str = "auto"  # auto, cpu, cuda, cuda:N
+    precision: str = "fp32"  # fp32, or bf16 autocast
+    compile: bool = False  # torch.compile the network's blocks
+    log_every: int = 50
+    checkpoint_every: int = 500
+    eval_every: int = 0  # evaluate the EMA policy every so many steps (0: never)
+    eval_episodes: int = 10
+    logger: str = "csv"  # csv, tensorboard, wandb (when installed), or "" for none
+    resume: str | None = None  # a checkpoint path, or "latest" in out_dir
+    stop_after: int | None = None  # end this run after so many steps (time-boxed jobs)
+    progress: bool = True
+    action_source: str = "command"  # labels: keyframes as sent, or "measured" TCP poses
+    anchor_last: bool = False  # train on each episode's final state too, holding it
+    model: dict[str, Any] = field(default_factory=dict)  # overrides of the preset's model
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
+        preset = PRESETS[self.preset]
+        for name in PRESET_FIELDS:
+            if getattr(self, name) is None:
+                setattr(self, name, getattr(preset, name))
+        for name in ("steps", "batch_size", "log_every", "checkpoint_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        for name in ("warmup_steps", "eval_every", "eval_episodes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        for name, positive in (("lr", True), ("weight_decay", False)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value) or value < 0 or (positive and value == 0):
+                raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value}")
+        if not isinstance(self.ema_decay, int | float) or not 0.0 <= self.ema_decay < 1.0:
+            raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay!r}")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if not self.stores:
+            raise ValueError("store must name at least one demonstration store")
+
+    @property
+    def stores(self) -> list[str]:
+        return [self.store] if isinstance(self.store, str) else [str(s) for s in self.store]
+
+    def model_config(self, robot: str, n_objects: int) -> KStarConfig:
+        """The preset's policy with ``model`` overrides; the robot and object count come from
+        the training stores."""
+        model = dict(self.model)
+        if isinstance(model.get("vision"), dict):  # overrides of the preset's vision fields
+            vision = {**vars(PRESETS[self.preset].model().vision), **model["vision"]}
+            vision["cameras"] = tuple(vision["cameras"])
+            model["vision"] = VisionConfig(**vision)
+        model.setdefault("robot", robot)
+        model.setdefault("n_objects", n_objects)
+        return PRESETS[self.preset].model(**model)
