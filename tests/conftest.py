@@ -24,3 +24,11 @@ def panda():
 @pytest.fixture(scope="session")
 def aloha():
     return make_robot("aloha")
+
+
+@pytest.fixture(scope="session")
+def tiny_clip(tmp_path_factory):
+    """A local folder holding a tiny random CLIP text model (no download)."""
+    from tiny_clip import save_tiny_clip
+
+    return save_tiny_clip(tmp_path_factory.mktemp("tiny-clip"))
