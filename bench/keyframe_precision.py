@@ -20,9 +20,11 @@ import argparse
 
 import torch
 
-from kstar_rl.data import keyframe_replay_buffer
+from kstar_rl.checkpoints import checkpoint_stores
+from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.modules.action_codec import ENV_ARM_DIM
 from kstar_rl.training import load_checkpoint, load_policy
+from kstar_rl.transforms import InstructionFeatures
 
 
 def precision(
@@ -31,11 +33,17 @@ def precision(
     model = load_policy(checkpoint, use_ema=True)
     c = model.config
     torch.manual_seed(0)
+    storage = ZarrStorage(store or checkpoint_stores(load_checkpoint(checkpoint))[0], cache=True)
+    transforms = []
+    if c.use_language:  # the windows' own instruction, as in training
+        instruction = storage.attributes["instruction"]
+        transforms.append(InstructionFeatures(model.instruction_feature(instruction)))
     buffer = keyframe_replay_buffer(
-        store or load_checkpoint(checkpoint)["store"],
+        storage,
         batch_size=windows,
         history=c.history,
         chunk=c.chunk,
+        transforms=transforms,
     )
     batch = buffer.sample()
     label = batch["action"][:, 0].unflatten(-1, (-1, ENV_ARM_DIM))

@@ -8,6 +8,10 @@ AdamW) at batch 64, in low-dim and image mode (one 64 px RGB-D camera). Graph no
 the `RobotGraphFeatures` transform, as in an env (its own cost is printed below the table).
 TorchRL's `DiffusionActor` + `DiffusionBCLoss` at equal sizes (the same flattened low-dim input, the
 same 2 x 20 action numbers, its default 256-wide MLP) is the reference.
+
+A second table times the ``image_cpu`` preset as it trains (two 64 px RGB-D cameras, its batch
+size, random-shift augmentation on): ms per keyframe at its 10 DDIM steps, one training step,
+and training samples per second.
 """
 
 from __future__ import annotations
@@ -41,19 +45,23 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(samples)
 
 
-def kstar_rows(name: str, config: KStarConfig, cameras: tuple, repeats: int) -> list[str]:
+def timings(
+    config: KStarConfig, cameras: tuple, repeats: int, steps: tuple, batch: int = 64
+) -> tuple[float, list[float], float]:
+    """(parameters in M, ms per keyframe at each of ``steps``, ms per training step)."""
     torch.manual_seed(0)
     model = KStarDiffuser(config)
-    one = policy_batch(batch=1, cameras=cameras, image_size=64).select("observation")
-    big = policy_batch(batch=64, cameras=cameras, image_size=64)
+    size = config.vision.image_size
+    one = policy_batch(batch=1, cameras=cameras, image_size=size).select("observation")
+    big = policy_batch(batch=batch, cameras=cameras, image_size=size)
     if config.use_graph:  # as deployed: the env's RobotGraphFeatures transform made the nodes
         graph = RobotGraphFeatures(model.robot, config.history)
         one, big = graph(one), graph(big)
     cells = []
     model.eval()
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for steps in STEPS:
-            actor = KStarActor(model, steps=steps, sampler="ddim")
+        for k in steps:
+            actor = KStarActor(model, steps=k, sampler="ddim")
             cells.append(timed(lambda actor=actor: actor(one.clone()), repeats))
     model.train()
     loss_fn = KStarDiffuserLoss(model)
@@ -65,9 +73,31 @@ def kstar_rows(name: str, config: KStarConfig, cameras: tuple, repeats: int) -> 
         (losses["loss_diffusion"] + losses["loss_kinematic"]).backward()
         optimizer.step()
 
-    cells.append(timed(train_step, max(3, repeats // 4)))
-    params = sum(p.numel() for p in model.parameters()) / 1e6
+    step = timed(train_step, max(3, repeats // 4))
+    return sum(p.numel() for p in model.parameters()) / 1e6, cells, step
+
+
+def kstar_rows(name: str, config: KStarConfig, cameras: tuple, repeats: int) -> list[str]:
+    params, cells, step = timings(config, cameras, repeats, STEPS)
+    cells.append(step)
     return [f"| {name} | {params:.2f} M | " + " | ".join(f"{c:.1f}" for c in cells) + " |"]
+
+
+def image_preset_rows(repeats: int) -> list[str]:
+    """The image_cpu preset as trained (its batch size; kept in sync with PRESETS)."""
+    from kstar_rl.training import PRESETS
+
+    preset = PRESETS["image_cpu"]
+    rows = []
+    for name, config in (("KStar", preset.model()), ("DP-EE", preset.model().dp_ee())):
+        cameras = config.vision.cameras
+        params, (keyframe,), step = timings(config, cameras, repeats, (10,), preset.batch_size)
+        rows.append(
+            f"| {name}, image_cpu ({len(cameras)} x {config.vision.image_size} px RGB-D) "
+            f"| {params:.2f} M | {keyframe:.1f} | {preset.batch_size} | {step:.1f} "
+            f"| {preset.batch_size / step * 1e3:.0f} |"
+        )
+    return rows
 
 
 def torchrl_rows(repeats: int) -> list[str]:
@@ -123,6 +153,10 @@ def main() -> None:
         *torchrl_rows(args.repeats),
     ]
     for row in rows:
+        print(row)
+    print("\n| image preset | parameters | 10 DDIM steps ms | batch | train step ms | samples/s |")
+    print("|---|---|---|---|---|---|")
+    for row in image_preset_rows(args.repeats):
         print(row)
     graph = RobotGraphFeatures(make_robot("panda"), 2)
     one = policy_batch(batch=1).select("observation")

@@ -1,6 +1,11 @@
 """Evaluate a checkpoint on seeded episodes (seeds disjoint from the demonstrations).
 
     python recipes/evaluate.py checkpoint=outputs/train/run1/final.pt episodes=100 workers=2
+    python recipes/evaluate.py checkpoint=... device=cuda   # the policy on a GPU, envs on CPU
+
+A multi-task checkpoint is evaluated on each of its training tasks in turn (or on ``task``).
+The envs render what the policy observes (its cameras, size and modalities) and carry its
+instruction's feature, cached in the checkpoint: no text model is loaded.
 
 Episodes run in a TorchRL collector: ``collector=sync`` (a `Collector` over a `ParallelEnv` of
 ``workers`` envs, the policy in this process) or ``collector=multisync`` (`MultiSyncCollector`,
@@ -20,6 +25,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
+from kstar_rl.checkpoints import checkpoint_stores
 from kstar_rl.data import ZarrStorage
 from kstar_rl.evaluation import evaluate
 from kstar_rl.training import load_checkpoint, load_policy
@@ -27,9 +33,18 @@ from kstar_rl.training import load_checkpoint, load_policy
 
 @hydra.main(config_path="config", config_name="evaluate", version_base=None)
 def main(cfg: DictConfig) -> None:
-    task = cfg.task or ZarrStorage(load_checkpoint(cfg.checkpoint)["store"]).attributes["task"]
-    model = load_policy(cfg.checkpoint, use_ema=cfg.ema)
-    with tqdm(total=cfg.episodes, unit="episode", disable=not cfg.progress) as bar:
+    if cfg.task:
+        tasks = [cfg.task]
+    else:
+        stores = checkpoint_stores(load_checkpoint(cfg.checkpoint))
+        tasks = [ZarrStorage(store).attributes["task"] for store in stores]
+    model = load_policy(cfg.checkpoint, use_ema=cfg.ema, device=cfg.device)
+    for task in tasks:
+        evaluate_task(cfg, model, task)
+
+
+def evaluate_task(cfg: DictConfig, model, task: str) -> None:
+    with tqdm(total=cfg.episodes, unit="episode", disable=not cfg.progress, desc=task) as bar:
 
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)

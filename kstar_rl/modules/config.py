@@ -23,6 +23,24 @@ SAMPLERS = ("ddpm", "ddim")
 PREDICTION_TYPES = ("epsilon", "sample")
 
 
+# the widths and the sampling of both CPU presets; clean-chunk prediction because at CPU
+# training lengths (3k steps) it places keyframes to 0.4 cm where noise prediction is at
+# 1.1-1.9 cm (docs/results.md)
+CPU_SCALE = dict(
+    state_hidden=256,
+    fusion_hidden=256,
+    graph_hidden=64,
+    graph_layers=4,
+    joint_head_hidden=256,
+    denoiser_hidden=256,
+    denoiser_blocks=3,
+    step_embedding=64,
+    sampler="ddim",
+    inference_steps=10,
+    prediction_type="sample",
+)
+
+
 @dataclass(frozen=True)
 class VisionConfig:
     """ViT trained from scratch over multi-view RGB-D (Table B, vision column)."""
@@ -121,23 +139,11 @@ class KStarConfig:
         """CPU scale: low-dim observations with object poses, single task (no language),
         10 DDIM steps, and the denoiser predicting the clean chunk."""
         base = dict(
+            CPU_SCALE,
             observation_mode="low_dim",
             object_poses=True,
             use_language=False,
             vision=VisionConfig(cameras=("front",), image_size=64, layers=2),
-            state_hidden=256,
-            fusion_hidden=256,
-            graph_hidden=64,
-            graph_layers=4,
-            joint_head_hidden=256,
-            denoiser_hidden=256,
-            denoiser_blocks=3,
-            step_embedding=64,
-            sampler="ddim",
-            inference_steps=10,
-            # clean-chunk prediction: at CPU training lengths (3k steps) it places keyframes to
-            # 0.4 cm where noise prediction is at 1.1-1.9 cm (docs/results.md)
-            prediction_type="sample",
         )
         return cls(**{**base, **changes})
 
@@ -148,6 +154,8 @@ class KStarConfig:
         8-pixel patches with random-shift augmentation, language off (single task; switch it
         on for multi-task training), and `cpu()`'s widths and sampler."""
         base = dict(
+            CPU_SCALE,
+            state_hidden=128,  # two numbers per gripper and seven per TCP pose, no joints
             observation_mode="image",
             object_poses=False,
             use_language=False,
@@ -163,16 +171,6 @@ class KStarConfig:
                 use_points=False,
                 shift=4,
             ),
-            state_hidden=128,
-            fusion_hidden=256,
-            graph_hidden=64,
-            joint_head_hidden=256,
-            denoiser_hidden=256,
-            denoiser_blocks=3,
-            step_embedding=64,
-            sampler="ddim",
-            inference_steps=10,
-            prediction_type="sample",
         )
         return cls(**{**base, **changes})
 

@@ -1,6 +1,7 @@
 # recipes/evaluate.py — a checkpoint on seeded episodes disjoint from the demonstrations
 checkpoint: ???
-task: null            # default: the task of the checkpoint's training store
+task: null            # default: every task of the checkpoint's training stores, in turn
+device: cpu           # where the policy runs: auto, cpu, cuda, cuda:N (envs step on the CPU)
 task_options: {}      # the task's constructor arguments, e.g. +task_options.grasp_assist=true
 episodes: 20
 first_seed: 100000

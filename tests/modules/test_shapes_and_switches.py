@@ -180,3 +180,27 @@ def test_the_diffusion_loss_regresses_what_the_prediction_type_names(prediction_
     model.denoiser.forward = lambda *args: wanted
     losses = model.losses(batch, generator=torch.Generator().manual_seed(5))
     assert float(losses["diffusion_mse"]) < 1e-10
+
+
+def test_random_shift_jitters_training_views_only():
+    """Each training view moves by at most ``shift`` pixels (its content kept, edges repeated);
+    in eval mode the encoder sees the frames as rendered."""
+    from kstar_rl.modules.vision import random_shift
+
+    torch.manual_seed(0)
+    image = torch.zeros(64, 1, 12, 12)
+    image[:, :, 6, 6] = 1.0  # one bright pixel per image
+    shifted = random_shift(image, 2)
+    rows, cols = (shifted[:, 0] == 1).nonzero()[:, 1:].T
+    assert shifted.shape == image.shape and len(rows) == 64
+    assert rows.min() >= 4 and rows.max() <= 8 and cols.min() >= 4 and cols.max() <= 8
+    assert len(set(zip(rows.tolist(), cols.tolist(), strict=True))) > 10  # offsets do vary
+    config = KStarConfig.image_cpu(vision=VisionConfig(cameras=("front",), image_size=16,
+                                   patch_size=8, layers=1, heads=2, mlp=16, hidden=16,
+                                   use_points=False, shift=3, dropout=0.0))  # fmt: skip
+    model = KStarDiffuser(config).eval()
+    batch = policy_batch(cameras=("front",), image_size=16).get("observation")
+    first, second = (model.condition(batch).features for _ in range(2))
+    torch.testing.assert_close(first, second)
+    model.train()
+    assert not torch.allclose(model.condition(batch).features, model.condition(batch).features)

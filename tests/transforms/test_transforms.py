@@ -18,6 +18,8 @@ from kstar_rl.envs import make_env
 from kstar_rl.robots import Kinematics, RobotGraph, make_robot
 from kstar_rl.transforms import (
     GRAPH_NODES_KEY,
+    TEXT_FEATURES,
+    InstructionFeatures,
     KeyframeHistory,
     MinMaxNormalize,
     RobotGraphFeatures,
@@ -135,3 +137,25 @@ def test_bad_inputs_are_named():
         )
     with pytest.raises(ValueError, match="history must be >= 0"):
         KeyframeHistory(-1, {("observation", "joint_pos"): 1})
+
+
+def test_instruction_features_in_an_env_and_a_replay_batch():
+    """The same transform puts the instruction's feature on every env step (specs included)
+    and on every row of a replay batch."""
+    feature = torch.linspace(-1, 1, 8)
+    env = make_env("lift_ball", max_episode_steps=2)
+    env.append_transform(InstructionFeatures(feature))
+    check_env_specs(env)
+    rollout = env.rollout(2, lambda td: td.set("action", reachable_action_flat(td)))
+    assert rollout["next", *TEXT_FEATURES].shape == (2, 8)
+    torch.testing.assert_close(rollout[TEXT_FEATURES][0], feature)
+    batch = InstructionFeatures(feature)(TensorDict({}, batch_size=[5]))
+    assert batch[TEXT_FEATURES].shape == (5, 8)
+    with pytest.raises(ValueError, match="finite"):
+        InstructionFeatures(torch.tensor([1.0, float("nan")]))
+
+
+def reachable_action_flat(td: TensorDict) -> torch.Tensor:
+    pose = td["observation", "tcp_pose"].clone()
+    pose[..., 2] -= 0.05
+    return torch.cat([pose, torch.ones(*pose.shape[:-1], 1)], -1).flatten(-2)
