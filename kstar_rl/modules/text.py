@@ -30,8 +30,12 @@ class TextEncoder(nn.Module):
         except OSError as error:
             raise FileNotFoundError(
                 f"no CLIP text model at {name_or_path!r} (a local directory or a cached hub "
-                f"name); download it once with `CLIPTextModel.from_pretrained` where the "
-                f"network is reachable, or switch language off (use_language=False): {error}"
+                f"name). Where the network is reachable, save one once with "
+                f"`CLIPTextModel.from_pretrained(name).save_pretrained(folder)` and the same for "
+                f"`CLIPTokenizer`, copy the folder here and point at it "
+                f"(`KStarConfig.text_model=folder`, in the recipes `+model.text_model=folder`); "
+                f"a checkpoint's own instructions need no text model; or switch language off "
+                f"(use_language=False): {error}"
             ) from None
         return cls(model, tokenizer)
 

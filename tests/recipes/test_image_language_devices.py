@@ -165,3 +165,23 @@ def test_bad_training_settings_are_refused_before_anything_runs(stores, tmp_path
     ):
         with pytest.raises(ValueError, match=message):
             TrainSettings(store=stores["lift_ball"], out_dir=str(tmp_path), **change)
+
+
+@pytest.mark.slow
+def test_compiled_blocks_train_and_keep_the_checkpoint_keys(stores, tiny_clip, tmp_path):
+    """``compile=True`` (inductor on this CPU) trains, and its checkpoint loads into an eager
+    policy: the compiled blocks keep their parameter names."""
+    eager = train(settings(stores["lift_ball"], tmp_path / "eager", tiny_clip, steps=2))
+    compiled = train(
+        settings(stores["lift_ball"], tmp_path / "comp", tiny_clip, steps=2, compile=True)
+    )
+    a, b = load_checkpoint(eager["checkpoint"]), load_checkpoint(compiled["checkpoint"])
+    assert a["model"].keys() == b["model"].keys()
+    assert all(torch.isfinite(torch.tensor(v)) for _, v in compiled["losses"])
+    torch.testing.assert_close(
+        torch.tensor(compiled["losses"][0][1]),
+        torch.tensor(eager["losses"][0][1]),
+        rtol=1e-3,
+        atol=1e-4,
+    )
+    load_policy(compiled["checkpoint"])
