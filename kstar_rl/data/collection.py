@@ -148,9 +148,18 @@ def collect(
     finally:
         if pool:
             pool.terminate()
+        else:  # rolled out in this process: release its renderer (EGL) now, not at exit
+            _close_worker_env()
     report.committed = storage.n_episodes
     report.seconds = time.perf_counter() - started
     return report
+
+
+def _close_worker_env() -> None:
+    env = _WORKER_ENV.pop("env", None)
+    _WORKER_ENV.clear()
+    if env is not None:
+        env.close()
 
 
 def _star_record(args: tuple[CollectionConfig, int]) -> tuple[int, dict | None, str]:

@@ -168,9 +168,14 @@ def test_bad_training_settings_are_refused_before_anything_runs(stores, tmp_path
 
 
 @pytest.mark.slow
-def test_compiled_blocks_train_and_keep_the_checkpoint_keys(stores, tiny_clip, tmp_path):
-    """``compile=True`` (inductor on this CPU) trains, and its checkpoint loads into an eager
-    policy: the compiled blocks keep their parameter names."""
+def test_compiled_blocks_train_and_keep_the_checkpoint_keys(
+    stores, tiny_clip, tmp_path, monkeypatch
+):
+    """``compile=True`` (inductor on this CPU) trains the same function, and its checkpoint
+    loads into an eager policy: the compiled blocks keep their parameter names."""
+    # inductor draws its own random numbers unless told to use eager's: with the same draws
+    # (shift augmentation, dropout) the first loss must match the eager one
+    monkeypatch.setattr(torch._inductor.config, "fallback_random", True)
     eager = train(settings(stores["lift_ball"], tmp_path / "eager", tiny_clip, steps=2))
     compiled = train(
         settings(stores["lift_ball"], tmp_path / "comp", tiny_clip, steps=2, compile=True)
