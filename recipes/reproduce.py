@@ -3,6 +3,7 @@
     python recipes/reproduce.py                                   # suite=main: KStar vs DP-EE
     python recipes/reproduce.py suite=history tasks=[lift_ball] seeds=[0,1,2]
     python recipes/reproduce.py suite=all steps=20000 episodes=100
+    python recipes/reproduce.py preset=image_cpu batch_size=32 steps=6000 out_dir=outputs/img
 
 Suites (recipes/config/reproduce.yaml): ``main`` (KStar vs DP-EE per task), ``demos``
 (20/50/100), ``chunk`` (1/2/5), ``history`` (0/1/2), ``lambda`` (0.1/0.5/0.9), ``components``
@@ -14,6 +15,13 @@ Writes ``<out>/results_<suite>.json``, ``<out>/results_<suite>.md`` (our table b
 paper's numbers, method.md §6, KStar's mean gap over DP-EE with a bootstrap interval, and one
 row per cell) and PNG plots, named after the suite, so that suites run one after another into
 one out_dir (they share cells: `finished_twin`) keep each other's tables.
+
+``preset`` picks the setting (`kstar_rl.training.PRESETS`): ``cpu`` (low-dim with object poses)
+or ``image_cpu`` (two 64 px RGB-D cameras, no object poses). Demonstrations are collected as
+the preset's policy observes them, into ``<data_dir>/<task>_<demos>[_<preset>].zarr``; an
+out_dir holds one preset (a cell trained with another is refused). DP-EE in ``main`` is the
+paper's (`KStarConfig.dp_ee`: no joint angles at all); the components suite's "no graph, no
+kinematics" is KStar's network with those parts off (`without_graph_and_kinematics`).
 """
 
 from __future__ import annotations
@@ -34,8 +42,7 @@ from omegaconf import DictConfig
 
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate, mean_gap_interval
-from kstar_rl.modules import KStarConfig
-from kstar_rl.training import TrainSettings, load_policy, train
+from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
 
 # method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
 # the ablations, per task for the main table)
@@ -63,7 +70,11 @@ PAPER_ABLATIONS = {
     "components": {"full": 23.4, "no kinematics": 16.8, "no graph, no kinematics": 14.8},
 }
 SUITES = {
-    "main": [("kstar", {}), ("dp_ee", {"use_graph": False, "use_kinematics": False})],
+    # the paper's DP-EE: no graph, no kinematic module, no joint angles (KStarConfig.dp_ee)
+    "main": [
+        ("kstar", {}),
+        ("dp_ee", {"use_graph": False, "use_kinematics": False, "joint_state": False}),
+    ],
     "demos": [(str(n), {"demos": n}) for n in (20, 50, 100)],
     "chunk": [(str(m), {"chunk": m}) for m in (1, 2, 5)],
     "history": [(str(n), {"history": n}) for n in (0, 1, 2)],
@@ -90,18 +101,18 @@ def cell_folder(out: Path, suite: str, variant: str, task: str, seed: int) -> Pa
 
 
 def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tuple:
-    """What decides a cell's training and evaluation: overrides equal to the CPU preset's
-    values drop out, so that history 2 and the components' "full" are the main KStar run."""
+    """What decides a cell's training and evaluation: overrides equal to the preset's values
+    drop out, so that history 2 and the components' "full" are the main KStar run."""
     overrides = dict(overrides)
     demos = int(overrides.pop("demos", cfg.demos))
-    preset = KStarConfig.cpu()
+    preset = PRESETS[cfg.preset].model()
     changed = {k: v for k, v in overrides.items() if getattr(preset, k) != v}
     return task, seed, demos, tuple(sorted(changed.items()))
 
 
 # run settings outside a cell's identity that change its training; a finished cell trained with
 # other values is refused rather than reused (defaults: cells recorded before the key existed)
-TRAINING_KEYS = {"steps": None, "batch_size": None, "anchor_last": False}
+TRAINING_KEYS = {"steps": None, "batch_size": None, "anchor_last": False, "preset": "cpu"}
 
 
 def check_trained_alike(cfg: DictConfig, result: dict, result_file: Path) -> None:
@@ -158,11 +169,14 @@ def run_cell(
         return result
     overrides = dict(overrides)
     demos = int(overrides.pop("demos", cfg.demos))
-    store = Path(cfg.data_dir) / f"{task}_{demos}.zarr"
+    suffix = "" if cfg.preset == "cpu" else f"_{cfg.preset}"
+    store = Path(cfg.data_dir) / f"{task}_{demos}{suffix}.zarr"
     store.parent.mkdir(parents=True, exist_ok=True)
-    collect(str(store), CollectionConfig(task, demos, workers=cfg.workers))
+    observation = PRESETS[cfg.preset].model().observation  # record what the policies observe
+    collect(str(store), CollectionConfig.for_policy(task, demos, observation, workers=cfg.workers))
     settings = TrainSettings(
         store=str(store),
+        preset=cfg.preset,
         out_dir=str(folder),
         steps=cfg.steps,
         batch_size=cfg.batch_size,

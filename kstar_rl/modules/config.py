@@ -3,7 +3,10 @@
 Tables B (backbone) and C (graph encoder) of the supplement and the method's decisions
 (docs/policy.md). Presets: `paper()` (image mode, six cameras at 256 px, language),
 `image_cpu()` (two cameras at 64 px RGB-D, sized for a 2-core machine) and `cpu()` (low-dim
-observations with object poses). `dp_ee()` switches the graph and the kinematic module off.
+observations with object poses). `dp_ee()` is the paper's baseline: Diffusion Policy on
+end-effector keyframes (no graph, no kinematic module, no joint angles at all);
+`without_graph_and_kinematics()` is the component ablation (KStar's network with those two
+parts off, its state encoder still reading the joints in low-dim mode).
 The training values of each preset (Table D for the paper) live with the training settings
 (`kstar_rl.training.PRESETS`), not here. `KStarConfig.observation` is what the policy reads.
 """
@@ -71,6 +74,9 @@ class KStarConfig:
     # privileged state: the objects' poses (from the simulator) as an input; off in every
     # image preset (the policy sees the objects only through its cameras)
     object_poses: bool = False
+    # low-dim mode: the joint angles are a state-encoder input (image mode never feeds them to
+    # its state encoder; the graph and the joint head read them whenever they are on)
+    joint_state: bool = True
     # observation ranges narrower than this are widened (MinMaxNormalize): a feature the
     # demonstrations hold nearly still must not be magnified into the network's input
     normalize_min_span: float = 0.05
@@ -175,7 +181,15 @@ class KStarConfig:
         return cls(**{**base, **changes})
 
     def dp_ee(self) -> KStarConfig:
-        """Diffusion Policy on end-effector keyframes: no graph, no kinematic module."""
+        """The paper's DP-EE: Diffusion Policy on end-effector keyframes. It observes the images
+        (or, in low-dim mode, what the config gives beside the joints: object poses), both
+        end-effector poses and the gripper states, and never a joint angle: no graph, no
+        kinematic module, no joints in the state. The joint structure is what KStar adds."""
+        return self.replace(use_graph=False, use_kinematics=False, joint_state=False)
+
+    def without_graph_and_kinematics(self) -> KStarConfig:
+        """The component ablation: KStar's network with the graph and the kinematic module
+        off; in low-dim mode its state encoder still reads the joint angles."""
         return self.replace(use_graph=False, use_kinematics=False)
 
     @property
@@ -189,7 +203,7 @@ class KStarConfig:
         only when ``object_poses`` is on, the joints whenever the graph or the kinematic module
         needs them, and the instruction's feature with language on."""
         state = ["gripper", "tcp_pose"]
-        if self.observation_mode == "low_dim":
+        if self.observation_mode == "low_dim" and self.joint_state:
             state.insert(0, JOINT_KEY)
         if self.object_poses:
             state.append("object_state")

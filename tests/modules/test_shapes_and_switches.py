@@ -118,7 +118,9 @@ def test_config_validation():
         KStarConfig.cpu(prediction_type="v_prediction")
     assert KStarConfig.paper().prediction_type == "epsilon"  # method §5: noise prediction
     dp = KStarConfig.cpu().dp_ee()
-    assert not dp.use_graph and not dp.use_kinematics
+    assert not dp.use_graph and not dp.use_kinematics and not dp.joint_state
+    ablation = KStarConfig.cpu().without_graph_and_kinematics()
+    assert not ablation.use_graph and not ablation.use_kinematics and ablation.joint_state
     paper = KStarConfig.paper()
     assert (paper.vision.patch_size, paper.vision.hidden, paper.vision.layers) == (16, 64, 6)
     assert (paper.graph_layers, paper.graph_hidden, paper.film_layers) == (4, 128, 3)
@@ -149,6 +151,23 @@ def test_what_each_preset_observes():
     small = KStarConfig.image_cpu().observation
     assert (small.image_size, small.points, len(small.cameras)) == (64, False, 2)
     assert KStarConfig.image_cpu().dp_ee().observation.low_dim_keys == ("gripper", "tcp_pose")
+    # the paper's DP-EE never sees a joint angle; the component ablation still does (low-dim)
+    assert KStarConfig.cpu().dp_ee().observation.low_dim_keys == (
+        "gripper",
+        "tcp_pose",
+        "object_state",
+    )
+    assert "joint_pos" in KStarConfig.cpu().without_graph_and_kinematics().observation.state
+
+
+def test_paper_dp_ee_trains_and_acts_without_joint_angles():
+    model = KStarDiffuser(KStarConfig.cpu().dp_ee())
+    batch = policy_batch()
+    del batch["observation", "joint_pos"]  # nothing may read it
+    losses = KStarDiffuserLoss(model)(batch)
+    assert torch.isfinite(losses["loss_diffusion"]) and float(losses["loss_kinematic"]) == 0
+    assert KStarActor(model)(batch.select("observation"))["action"].shape == (4, 16)
+    assert ("observation", "joint_pos") not in KStarActor(model).in_keys
 
 
 def test_commanded_positions_past_the_reached_ones_are_not_clipped():

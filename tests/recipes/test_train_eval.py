@@ -241,11 +241,12 @@ def test_reproduce_at_tiny_scale(tmp_path):
         ).get("same_run_as")
         for variant in ("full", "no_kinematics", "no_graph_no_kinematics")
     }
-    # the preset's own configuration and DP-EE's are the main cells; only one is trained
+    # the preset's own configuration is the main KStar cell; the paper's DP-EE reads no joint
+    # angles, so "no graph, no kinematics" (which still does) is a cell of its own
     assert copied == {
         "full": "main/kstar/lift_ball/seed0",
         "no_kinematics": None,
-        "no_graph_no_kinematics": "main/dp_ee/lift_ball/seed0",
+        "no_graph_no_kinematics": None,
     }
     # more evaluation episodes: the finished cells are evaluated again, not retrained
     checkpoint = tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed0" / "final.pt"
