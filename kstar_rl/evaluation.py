@@ -176,10 +176,11 @@ def policy_env(
     if observation is not None:
         env_kwargs.setdefault("cameras", observation.camera_config())
     env = make_env(task, render_mode=render_mode, wrappers=wrappers, **env_kwargs)
-    low_dim = OBSERVATION_KEYS if observation is None else observation.low_dim_keys
-    keys = [("observation", k) for k in low_dim]
-    if observation is not None:
-        keys += [("observation", *k) for k in observation.image_keys]
+    keys = (
+        [("observation", k) for k in OBSERVATION_KEYS]
+        if observation is None
+        else observation.nested_keys(instruction=False)
+    )
     env.append_transform(
         KeyframeHistory(history, frame_ranks_from_spec(env.observation_spec, keys))
     )

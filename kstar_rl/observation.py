@@ -77,6 +77,15 @@ class PolicyObservation:
         """``(modality, camera)`` for every image read."""
         return tuple((m, c) for m in self.modalities for c in self.cameras)
 
+    def nested_keys(self, instruction: bool = True) -> list[tuple[str, ...]]:
+        """The ``("observation", ...)`` keys read: low-dim, then images, then (with
+        ``instruction`` and language on) the instruction's feature, which has no history."""
+        keys = [("observation", k) for k in self.low_dim_keys]
+        keys += [("observation", *k) for k in self.image_keys]
+        if instruction and self.instruction:
+            keys.append(("observation", TEXT_FEATURES_KEY))
+        return keys
+
     def camera_config(self) -> CameraConfig:
         """What the env renders for this policy (nothing without cameras)."""
         if not self.cameras:

@@ -54,7 +54,7 @@ class MixedReplayBuffer:
 
     def sample(self, batch_size: int | None = None) -> TensorDictBase:
         n = batch_size or self.batch_size
-        if len(self.buffers) == 1:
+        if len(self.buffers) == 1:  # no draw of stores: one store samples as it always did
             only = self.buffers[0].sample(n)
             only.set(TASK_INDEX, torch.zeros(n, dtype=torch.long))
             return self._select(only)

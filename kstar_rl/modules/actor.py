@@ -23,7 +23,6 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from kstar_rl.modules.kstar import KStarDiffuser
-from kstar_rl.observation import TEXT_FEATURES_KEY
 
 DETERMINISTIC_TYPES = (ExplorationType.DETERMINISTIC, ExplorationType.MODE)
 
@@ -49,11 +48,7 @@ class KStarActor(TensorDictModuleBase):
         self.model = model
         self.steps, self.sampler, self.seed = steps, sampler, seed
         self.posture_in_action = posture_in_action
-        seen = model.observation
-        self.in_keys = [("observation", k) for k in seen.low_dim_keys]
-        self.in_keys += [("observation", *k) for k in seen.image_keys]
-        if seen.instruction:
-            self.in_keys.append(("observation", TEXT_FEATURES_KEY))
+        self.in_keys = model.observation.nested_keys()
         self.out_keys = ["action", "action_chunk"]
         if model.config.use_kinematics:
             self.out_keys.append("predicted_joint_pos")

@@ -253,8 +253,9 @@ class KStarDiffuser(nn.Module):
         h = self.state_encoder(normalised)
         if self.vision is not None:
             newest: dict[str, dict] = {}
+            present = set(observation.keys(include_nested=True))
             for modality, camera in self.observation.image_keys:
-                if (modality, camera) not in observation.keys(include_nested=True):
+                if (modality, camera) not in present:
                     raise KeyError(
                         f"image mode needs ('observation', {modality!r}, {camera!r}): the policy "
                         f"observes {list(self.observation.image_keys)}"

@@ -44,7 +44,6 @@ from kstar_rl.distributed import (
 )
 from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
-from kstar_rl.observation import TEXT_FEATURES_KEY
 from kstar_rl.training.settings import TrainSettings
 from kstar_rl.transforms import InstructionFeatures
 
@@ -89,12 +88,13 @@ def open_stores(settings: TrainSettings) -> tuple[list[ZarrStorage], str, int]:
 
 def batch_keys(config: KStarConfig) -> list:
     """The keys of a training batch for ``config``: what it observes, and the targets."""
-    seen = config.observation
-    keys = [("observation", k) for k in seen.low_dim_keys]
-    keys += [("observation", *k) for k in seen.image_keys]
-    if seen.instruction:
-        keys.append(("observation", TEXT_FEATURES_KEY))
-    return [*keys, "action", "target_joint_pos", "action_is_pad", "history_is_pad"]
+    return [
+        *config.observation.nested_keys(),
+        "action",
+        "target_joint_pos",
+        "action_is_pad",
+        "history_is_pad",
+    ]
 
 
 def build_run(settings: TrainSettings) -> Run:
