@@ -2,6 +2,7 @@
 
     python recipes/reproduce.py                                   # suite=main: KStar vs DP-EE
     python recipes/reproduce.py suite=history tasks=[lift_ball] seeds=[0,1,2]
+    python recipes/reproduce.py variants=[dp_ee] seeds=[0,1,2]            # one policy only
     python recipes/reproduce.py suite=all steps=20000 episodes=100
     python recipes/reproduce.py preset=image_cpu batch_size=32 steps=6000 out_dir=outputs/img
 
@@ -93,7 +94,22 @@ def cells(cfg: DictConfig) -> list[tuple[str, str, str, dict]]:
     unknown = [n for n in names if n not in SUITES]
     if unknown:
         raise ValueError(f"unknown suite {unknown}; expected one of {[*SUITES, 'all']}")
-    return [(s, v, t, o) for s in names for v, o in SUITES[s] for t in cfg.tasks]
+    chosen = cfg.get("variants")
+    if chosen is not None:
+        known = {v for s in names for v, _ in SUITES[s]}
+        missing = [v for v in chosen if v not in known]
+        if missing:
+            raise ValueError(
+                f"unknown variants {missing} for suite {cfg.suite!r}; "
+                f"expected some of {sorted(known)}"
+            )
+    return [
+        (s, v, t, o)
+        for s in names
+        for v, o in SUITES[s]
+        if chosen is None or v in chosen
+        for t in cfg.tasks
+    ]
 
 
 def cell_folder(out: Path, suite: str, variant: str, task: str, seed: int) -> Path:

@@ -220,6 +220,12 @@ def test_reproduce_at_tiny_scale(tmp_path):
     assert (tmp_path / "out" / "main_curves.png").exists()
     rerun = subprocess.run(command, capture_output=True, text=True, check=True, timeout=600).stdout
     assert rerun.count("seed 0") == 2  # finished cells are read back, not retrained
+    only = subprocess.run(
+        [*command, "variants=[dp_ee]"], capture_output=True, text=True, check=True, timeout=600
+    ).stdout
+    assert "main       dp_ee" in only and "main       kstar" not in only
+    misspelt = subprocess.run([*command, "variants=[dpee]"], capture_output=True, text=True)
+    assert misspelt.returncode != 0 and "unknown variants ['dpee']" in misspelt.stderr
     longer = [c if not c.startswith("steps=") else "steps=5" for c in command]
     refused = subprocess.run(longer, capture_output=True, text=True, timeout=600)
     assert refused.returncode != 0
