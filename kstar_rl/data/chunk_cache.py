@@ -5,7 +5,8 @@ reading 64 scattered rows of a low-dimensional key row by row would decode the s
 times. `ChunkedReader` decodes each needed chunk once and keeps the most recently used ones
 within a byte budget: low-dimensional keys (a few 1 MiB chunks) end up resident, while image
 frames (one chunk each) are read on demand and evicted, so memory stays flat however large the
-store.
+store. A chunk that fails to decode (damaged on disk, checksum mismatch) raises a `StoreError`
+naming the store, the key, the chunk and its rows.
 """
 
 from __future__ import annotations
@@ -15,14 +16,17 @@ from collections import OrderedDict
 import numpy as np
 import zarr
 
+from kstar_rl.data.layout import DATA_GROUP, StoreError
+
 
 class ChunkedReader:
     """Reads rows (axis 0) of several arrays, caching decoded chunks under one byte budget."""
 
-    def __init__(self, max_bytes: int):
+    def __init__(self, max_bytes: int, source: str = ""):
         if max_bytes < 0:
             raise ValueError(f"max_bytes must be >= 0, got {max_bytes}")
         self.max_bytes = int(max_bytes)
+        self.source = source  # the store, for error messages
         self._chunks: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
         self._bytes = 0
 
@@ -41,7 +45,9 @@ class ChunkedReader:
         chunk_bytes = step * int(np.prod(array.shape[1:], dtype=np.int64)) * array.dtype.itemsize
         if step == 1 or chunk_bytes * 4 > self.max_bytes:
             # one frame per chunk (images) or chunks too big to keep: read just these rows
-            return array.get_orthogonal_selection((rows,)) if len(rows) else self._empty(array)
+            if not len(rows):
+                return self._empty(array)
+            return self._decoded(name, array, rows, lambda: array.get_orthogonal_selection((rows,)))
         out = np.empty((len(rows), *array.shape[1:]), dtype=array.dtype)
         chunk_ids = rows // step
         for chunk in np.unique(chunk_ids).tolist():
@@ -56,13 +62,42 @@ class ChunkedReader:
         if block is not None:
             self._chunks.move_to_end(key)
             return block
-        block = array[chunk * step : min((chunk + 1) * step, array.shape[0])]
+        span = slice(chunk * step, min((chunk + 1) * step, array.shape[0]))
+        block = self._decoded(name, array, np.arange(span.start, span.stop), lambda: array[span])
         self._chunks[key] = block
         self._bytes += block.nbytes
         while self._bytes > self.max_bytes and len(self._chunks) > 1:
             _, evicted = self._chunks.popitem(last=False)
             self._bytes -= evicted.nbytes
         return block
+
+    def decode(self, name: str, array: zarr.Array, start: int, stop: int) -> np.ndarray:
+        """Rows [start, stop), uncached (the storage's in-memory mode, store verification)."""
+        return self._decoded(name, array, np.arange(start, stop), lambda: array[start:stop])
+
+    def _decoded(self, name: str, array: zarr.Array, rows: np.ndarray, read) -> np.ndarray:
+        try:
+            return read()
+        except Exception as error:
+            raise self._damage(name, array, rows, error) from error
+
+    def _damage(self, name: str, array: zarr.Array, rows: np.ndarray, error: Exception):
+        """The first chunk of ``rows`` that fails to decode on its own, as a `StoreError`."""
+        step = array.chunks[0]
+        where = f"{self.source!r}: '{DATA_GROUP}/{name}'"
+        for chunk in np.unique(rows // step).tolist():
+            span = (chunk * step, min((chunk + 1) * step, array.shape[0]))
+            try:
+                array[span[0] : span[1]]
+            except Exception as cause:
+                return StoreError(
+                    f"{where} chunk {chunk} (rows [{span[0]}, {span[1]})) cannot be decoded: "
+                    f"{type(cause).__name__}: {cause}"
+                )
+        return StoreError(
+            f"{where} rows {int(rows.min())}..{int(rows.max())} could not be read: "
+            f"{type(error).__name__}: {error}"
+        )
 
     @staticmethod
     def _empty(array: zarr.Array) -> np.ndarray:

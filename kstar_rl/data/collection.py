@@ -134,17 +134,16 @@ def collect(
                 done.add(seed)
                 if storage.n_episodes >= config.episodes:
                     continue  # an extra rollout of this round: not needed
-                if frames is None:
-                    report.failed[seed] = reason
+                if frames is None:  # recorded before a later seed commits: a crash loses none
+                    report.failed[seed] = known_failures[seed] = reason
+                    storage.set_attributes(
+                        collection={"failed_seeds": {str(s): r for s, r in known_failures.items()}}
+                    )
                 else:
                     storage.append_episode(frames, seed=seed)
                     report.added += 1
                 if progress:
                     progress(storage.n_episodes, len(report.failed))
-            known_failures.update(report.failed)
-            storage.set_attributes(
-                collection={"failed_seeds": {str(s): r for s, r in known_failures.items()}}
-            )
     finally:
         if pool:
             pool.terminate()

@@ -6,12 +6,14 @@ random); everything else is chunked along time in blocks of about ``LOW_DIM_CHUN
 (4096-row chunks read 64 random rows cold in 1.9 ms, 256-row ones in 11 ms, 16384-row ones in
 3.4 ms, at the same size). All arrays use Blosc zstd level 3 (15% smaller than lz4 at the same
 read speed); byte shuffle for numbers, none for images (bit shuffle makes renders 37% larger).
+Each chunk ends with a CRC-32C of its compressed bytes, so a damaged chunk fails to decode with
+a checksum error instead of being read as other numbers.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from zarr.codecs import BloscCodec
+from zarr.codecs import BloscCodec, Crc32cCodec
 
 LOW_DIM_CHUNK_BYTES = 256 << 10  # bench/zarr_layout.py
 MAX_LOW_DIM_CHUNK_ROWS = 1 << 14
@@ -31,11 +33,13 @@ def chunk_rows(dtype: np.dtype, frame_shape: tuple[int, ...]) -> int:
     return int(np.clip(LOW_DIM_CHUNK_BYTES // row_bytes, 1, MAX_LOW_DIM_CHUNK_ROWS))
 
 
-def compressor(dtype: np.dtype, frame_shape: tuple[int, ...]) -> BloscCodec:
+def compressors(dtype: np.dtype, frame_shape: tuple[int, ...]) -> list:
+    """The bytes-to-bytes codecs of an array: Blosc, then the chunk's checksum."""
     shuffle = "noshuffle" if is_image(dtype, frame_shape) else "shuffle"
-    return BloscCodec(
+    blosc = BloscCodec(
         cname="zstd",
         clevel=COMPRESSION_LEVEL,
         shuffle=shuffle,
         typesize=np.dtype(dtype).itemsize,
     )
+    return [blosc, Crc32cCodec()]

@@ -33,10 +33,16 @@ from torchrl.data.replay_buffers.storages import Storage
 
 from kstar_rl.data import layout
 from kstar_rl.data.chunk_cache import ChunkedReader
-from kstar_rl.data.encoding import chunk_rows, compressor
+from kstar_rl.data.encoding import chunk_rows, compressors
 from kstar_rl.data.keyframes import KeyframeRule, discover_keyframes
 from kstar_rl.data.layout import StoreError
 from kstar_rl.data.statistics import array_statistics, as_tensors, is_statistic_key
+from kstar_rl.data.validation import (
+    check_chunks,
+    check_keyframes,
+    committed_episode_ends,
+    undecodable_chunks,
+)
 from kstar_rl.envs.cameras import MODALITIES
 
 MODES = ("r", "a", "w")
@@ -93,15 +99,23 @@ class ZarrStorage(Storage):
     def _open(self, attributes: Mapping[str, Any] | None) -> None:
         options = {"storage_options": self.storage_options} if self.storage_options else {}
         try:
+            existing = self.mode != "w"
+            self._root = zarr.open_group(
+                self.store_path, mode="r" if self.mode == "r" else "r+", **options
+            )
+        except FileNotFoundError:  # zarr's GroupNotFoundError is one too
             if self.mode == "r":
-                self._root = zarr.open_group(self.store_path, mode="r", **options)
-            elif self.mode == "w":
-                self._root = zarr.open_group(self.store_path, mode="w", **options)
-            else:
-                self._root = zarr.open_group(self.store_path, mode="a", **options)
-        except FileNotFoundError:
-            raise StoreError(f"no demonstration store at {self.store_path!r}") from None
+                raise StoreError(f"no demonstration store at {self.store_path!r}") from None
+            existing = False
+        if not existing:
+            # one write creates the root with this library's attributes: a store is either
+            # absent or marked as ours, never an unmarked group (a crash between the two)
+            info = self._new_info(attributes)
+            self._root = zarr.open_group(
+                self.store_path, mode="w", attributes={layout.ATTRIBUTES_KEY: info}, **options
+            )
         info = dict(self._root.attrs.get(layout.ATTRIBUTES_KEY, {}))
+        # creation writes the attributes first, so a half-created store is never foreign
         self.foreign = not info and layout.DATA_GROUP in self._root
         if self.foreign:
             if self.mode != "r":
@@ -123,12 +137,19 @@ class ZarrStorage(Storage):
                 f"version {layout.FORMAT_VERSION}"
             )
         self._info = info
-        self._data = self._root[layout.DATA_GROUP]
+        self._reader = ChunkedReader(self.max_cache_bytes, source=self.store_path)
         self._arrays: dict[str, zarr.Array] = {}
+        if not self.foreign and not self._layout_complete():
+            if self.mode == "r":  # creation was interrupted: no episode can have been written
+                self._open_empty()
+                return
+            self._complete_layout()
+        self._data = self._root[layout.DATA_GROUP]
         self._collect_arrays(self._data, "")
+        if not self.foreign:
+            self._keep_registered_arrays()
         self._check_registered_keys()
         self._load_meta()
-        self._reader = ChunkedReader(self.max_cache_bytes)
         stored_rule = {k: v for k, v in info.get("keyframe_rule", {}).items() if k != "rewriting"}
         if self._given_rule is None and stored_rule:
             self.keyframe_rule = KeyframeRule(**stored_rule)
@@ -137,6 +158,13 @@ class ZarrStorage(Storage):
         self._cached: TensorDict | None = self._read_all() if self.cache else None
 
     def _create(self, attributes: Mapping[str, Any] | None) -> dict:
+        """Mark an existing empty group as a store (its attributes); `_complete_layout` then
+        adds the groups and meta arrays, and the next writer redoes it if it was cut short."""
+        info = self._new_info(attributes)
+        self._root.attrs[layout.ATTRIBUTES_KEY] = info
+        return info
+
+    def _new_info(self, attributes: Mapping[str, Any] | None) -> dict:
         attributes = dict(attributes or {})
         missing = [k for k in layout.REQUIRED_ATTRIBUTES if k not in attributes]
         if missing:
@@ -144,19 +172,54 @@ class ZarrStorage(Storage):
                 f"creating a store at {self.store_path!r} needs the attributes {missing} "
                 f"(required: {list(layout.REQUIRED_ATTRIBUTES)})"
             )
-        self._root.require_group(layout.DATA_GROUP)
-        meta = self._root.require_group(layout.META_GROUP)
-        for name in layout.META_ARRAYS:
-            meta.create_array(name, shape=(0,), chunks=(META_CHUNK,), dtype="int64", fill_value=-1)
-        info = {
+        return {
             "format_version": layout.FORMAT_VERSION,
             "instruction": "",
             **attributes,
             "keys": {},
             "keyframe_rule": vars(self.keyframe_rule),
+            "chunks_complete": True,  # every chunk is stored: a missing one is damage
         }
-        self._root.attrs[layout.ATTRIBUTES_KEY] = info
-        return info
+
+    def _layout_complete(self) -> bool:
+        meta = self._root.get(layout.META_GROUP)
+        return (
+            layout.DATA_GROUP in self._root
+            and meta is not None
+            and all(name in meta for name in layout.META_ARRAYS)
+        )
+
+    def _complete_layout(self) -> None:
+        """Create whatever of ``data/``, ``meta/`` and the meta arrays is missing."""
+        self._root.require_group(layout.DATA_GROUP)
+        meta = self._root.require_group(layout.META_GROUP)
+        for name in layout.META_ARRAYS:
+            if name not in meta:
+                meta.create_array(
+                    name,
+                    shape=(0,),
+                    chunks=(META_CHUNK,),
+                    dtype="int64",
+                    fill_value=layout.UNCOMMITTED,
+                )
+
+    def _open_empty(self) -> None:
+        """A read-only view of a store whose creation stopped before any episode."""
+        self._data = None
+        self._meta = {}
+        self._ends = self._seeds = self._keyframes = self._keyframe_ends = np.zeros(0, np.int64)
+        self._length = 0
+        self._rewrite_pending = False
+        self._cached = self._read_all() if self.cache else None
+
+    def _keep_registered_arrays(self) -> None:
+        """Drop arrays the keys do not register: leftovers of a first episode whose array
+        creation was cut short (`_register_keys` replaces them). Writers store every chunk,
+        even one equal to the fill value, so that a missing chunk always means damage."""
+        registered = self._info.get("keys", {})
+        self._arrays = {p: a for p, a in self._arrays.items() if p in registered}
+        if self.mode != "r":
+            self._arrays = {p: _storing_every_chunk(a) for p, a in self._arrays.items()}
 
     def _collect_arrays(self, group: zarr.Group, prefix: str) -> None:
         for name, member in group.members():
@@ -180,9 +243,8 @@ class ZarrStorage(Storage):
             raise StoreError(
                 f"{self.store_path!r} has no '{layout.META_GROUP}/{layout.EPISODE_ENDS}'"
             )
-        ends = np.asarray(meta[layout.EPISODE_ENDS][:], dtype=np.int64)
-        committed = _committed_prefix(ends)
-        self._ends = ends[:committed]
+        self._ends = committed_episode_ends(meta[layout.EPISODE_ENDS], self.store_path)
+        committed = len(self._ends)
         self._length = int(self._ends[-1]) if committed else 0
         for path, array in self._arrays.items():
             if array.shape[0] < self._length:
@@ -221,6 +283,9 @@ class ZarrStorage(Storage):
                 f"{self.store_path!r}: '{layout.META_GROUP}/{layout.KEYFRAME_INDEX}' has "
                 f"{len(self._keyframes)} entries but keyframe_ends needs {n_keyframes}"
             )
+        check_keyframes(self._keyframes, self._keyframe_ends, self._ends, self.store_path)
+        if self._info.get("chunks_complete"):
+            check_chunks(self._arrays, self._length, self.store_path)
 
     # -- dataset-level information ---------------------------------------------------------
     @property
@@ -336,6 +401,13 @@ class ZarrStorage(Storage):
             self._set_info(statistics={"frames": len(self), "keys": keys})
         return as_tensors(keys)
 
+    def verify(self) -> list[str]:
+        """Decode every chunk of the committed rows; the problems found (empty: the store is
+        whole). Opening already checked the metadata and, where it can, that no chunk is
+        missing (`kstar_rl.data.validation`); this reads everything, so it takes as long as
+        one pass over the data. ``python -m kstar_rl.data.verify STORE`` runs it."""
+        return undecodable_chunks(self._arrays, self._length, self._reader)
+
     def set_attributes(self, **attributes: Any) -> None:
         """Add or change dataset attributes (JSON-serialisable values)."""
         reserved = {"format_version", "keys", "statistics"} & set(attributes)
@@ -408,15 +480,22 @@ class ZarrStorage(Storage):
         return self.n_episodes - 1
 
     def _register_keys(self, arrays: dict[str, np.ndarray]) -> None:
+        """Create the first episode's arrays, then register them (the keys are the commit:
+        arrays left by a creation cut short are unregistered and replaced here)."""
+        for name in list(self._data.keys()):
+            del self._data[name]
+        self._arrays = {}
         for path, value in arrays.items():
             frame_shape = tuple(value.shape[1:])
-            self._arrays[path] = self._data.create_array(
+            created = self._data.create_array(
                 path,
                 shape=(0, *frame_shape),
                 chunks=(chunk_rows(value.dtype, frame_shape), *frame_shape),
                 dtype=value.dtype,
-                compressors=compressor(value.dtype, frame_shape),
+                compressors=compressors(value.dtype, frame_shape),
+                overwrite=True,  # a leftover whose parent group's metadata never landed
             )
+            self._arrays[path] = _storing_every_chunk(created)
         keys = {p: {"dtype": str(v.dtype), "shape": list(v.shape[1:])} for p, v in arrays.items()}
         self._set_info(keys=keys)
 
@@ -543,7 +622,7 @@ class ZarrStorage(Storage):
         return rows, shape
 
     def _read_all(self) -> TensorDict:
-        values = {path: array[: self._length] for path, array in self._arrays.items()}
+        values = {p: self._reader.decode(p, a, 0, self._length) for p, a in self._arrays.items()}
         return _to_tensordict(values, (self._length,))
 
     def contains(self, item) -> bool:
@@ -606,14 +685,8 @@ def _is_integer_tensor(index) -> bool:
     )
 
 
-def _committed_prefix(ends: np.ndarray) -> int:
-    """How many leading entries of episode_ends are committed (positive, increasing)."""
-    previous = 0
-    for k, end in enumerate(ends.tolist()):
-        if end <= previous:
-            return k
-        previous = end
-    return len(ends)
+def _storing_every_chunk(array: zarr.Array) -> zarr.Array:
+    return array.with_config({"write_empty_chunks": True})
 
 
 def _as_arrays(frames) -> dict[str, np.ndarray]:

@@ -1,0 +1,92 @@
+"""Damaged stores are refused by name, never read as fewer, merged or zero-filled episodes."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zarr
+from synthetic_data import ATTRIBUTES, synthetic_episode
+
+from kstar_rl.data.layout import StoreError
+from kstar_rl.data.verify import main as verify_main
+from kstar_rl.data.zarr_storage import ZarrStorage
+
+LENGTHS = (10, 12, 9)
+
+
+@pytest.fixture
+def store(store_path):
+    rng = np.random.default_rng(0)
+    storage = ZarrStorage(store_path, mode="w", attributes=ATTRIBUTES)
+    for length in LENGTHS:
+        storage.append_episode(synthetic_episode(rng, length), keyframes=[length - 1])
+    return store_path
+
+
+def _set_ends(path: str, ends, dtype="int64") -> None:
+    meta = zarr.open_group(path, mode="a")["meta"]
+    del meta["episode_ends"]
+    meta.create_array("episode_ends", data=np.asarray(ends, dtype=dtype), fill_value=-1)
+
+
+@pytest.mark.parametrize(
+    "ends, named",
+    [
+        ([10, 31, 22], "entry 2 is 22 after 31"),  # two ends swapped
+        ([10, 10, 31], "entry 1 is 10 after 10"),  # a repeated end
+        ([-3, 22, 31], "entry 0 is -3 after 0"),  # a negative first end
+        ([-1, 22, 31], "entry 0 is -1 after 0"),  # the fill value, but not at the tail
+    ],
+)
+def test_episode_ends_that_do_not_increase_strictly_are_refused(store, ends, named):
+    _set_ends(store, ends)
+    with pytest.raises(StoreError, match=f"'meta/episode_ends' must be positive.*{named}"):
+        ZarrStorage(store)
+
+
+def test_float_episode_ends_are_refused_and_unwritten_tail_entries_are_not_damage(store):
+    _set_ends(store, [10.0, 22.0, 31.0], dtype="float64")
+    with pytest.raises(StoreError, match="must hold integers, got dtype float64"):
+        ZarrStorage(store)
+    _set_ends(store, [10, 22, 31, -1, -1])  # resized by a crashed append, never written
+    assert ZarrStorage(store).n_episodes == 3
+
+
+def test_keyframes_outside_their_episode_are_refused(store):
+    meta = zarr.open_group(store, mode="a")["meta"]
+    meta["keyframe_index"][1] = 5  # episode 1 spans [10, 22)
+    with pytest.raises(StoreError, match="entry 1 is frame 5, but episode 1 spans frames"):
+        ZarrStorage(store)
+
+
+def test_a_deleted_chunk_is_named_with_its_key_and_rows(store):
+    chunk = Path(store, "data", "rgb", "front", "c", "15", "0", "0", "0")
+    assert chunk.exists()
+    chunk.unlink()
+    with pytest.raises(
+        StoreError,
+        match=r"'data/rgb/front' is missing 1 chunk of its committed rows: rows \[15, 16\)",
+    ):
+        ZarrStorage(store)
+
+
+def test_a_corrupted_chunk_names_store_key_and_chunk_and_verify_exits_nonzero(store, capsys):
+    assert verify_main([store]) == 0
+    assert f"ok {store}: 3 episodes, 31 frames" in capsys.readouterr().out
+    chunk = Path(store, "data", "joint_pos", "c", "0", "0")
+    chunk.write_bytes(np.random.default_rng(1).bytes(chunk.stat().st_size))
+    storage = ZarrStorage(store)  # lazy: opening reads no chunk of data
+    with pytest.raises(StoreError, match=r"'data/joint_pos' chunk 0 \(rows \[0, 31\)\) cannot be"):
+        storage.get(slice(0, 4))
+    with pytest.raises(StoreError, match=r"'data/joint_pos' chunk 0"):
+        ZarrStorage(store, cache=True)
+    problems = storage.verify()
+    assert len(problems) == 1 and "'data/joint_pos' chunk 0" in problems[0]
+    command = [sys.executable, "-m", "kstar_rl.data.verify", store]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 1
+    assert f"DAMAGED {store}: 1 problem" in result.stdout and "joint_pos" in result.stdout
