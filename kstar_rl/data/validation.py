@@ -95,16 +95,27 @@ async def _listed(store, prefix: str) -> list[str]:
     return [key async for key in store.list_prefix(prefix)]
 
 
-def check_chunks(arrays: dict[str, zarr.Array], rows: int, store: str) -> None:
-    """Refuse a store whose committed rows miss a chunk, naming the key and the rows."""
+def chunk_gaps(
+    arrays: dict[str, zarr.Array], rows: int, store: str, single_frame: bool = True
+) -> list[str]:
+    """One message per array whose committed rows miss chunks, naming the key and the rows.
+
+    ``single_frame=False`` skips arrays of one frame per chunk (images): listing their
+    chunks costs a file per frame (40 s for a 55,000-frame image store), so opening a store
+    checks only the others and `ZarrStorage.verify` checks all.
+    """
+    problems = []
     for path, array in arrays.items():
+        if array.chunks[0] == 1 and not single_frame:
+            continue
         gaps = missing_chunks(array, rows)
         if gaps:
             shown = ", ".join(f"[{a}, {b})" for a, b in gaps[:MAX_LISTED])
-            raise StoreError(
+            problems.append(
                 f"{store!r}: '{layout.DATA_GROUP}/{path}' is missing {len(gaps)} chunk"
                 f"{'s' * (len(gaps) != 1)} of its committed rows: rows {shown}"
             )
+    return problems
 
 
 def undecodable_chunks(arrays: dict[str, zarr.Array], rows: int, reader) -> list[str]:

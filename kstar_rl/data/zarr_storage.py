@@ -38,8 +38,8 @@ from kstar_rl.data.keyframes import KeyframeRule, discover_keyframes
 from kstar_rl.data.layout import StoreError
 from kstar_rl.data.statistics import array_statistics, as_tensors, is_statistic_key
 from kstar_rl.data.validation import (
-    check_chunks,
     check_keyframes,
+    chunk_gaps,
     committed_episode_ends,
     undecodable_chunks,
 )
@@ -285,7 +285,9 @@ class ZarrStorage(Storage):
             )
         check_keyframes(self._keyframes, self._keyframe_ends, self._ends, self.store_path)
         if self._info.get("chunks_complete"):
-            check_chunks(self._arrays, self._length, self.store_path)
+            gaps = chunk_gaps(self._arrays, self._length, self.store_path, single_frame=False)
+            if gaps:
+                raise StoreError(gaps[0])
 
     # -- dataset-level information ---------------------------------------------------------
     @property
@@ -402,11 +404,16 @@ class ZarrStorage(Storage):
         return as_tensors(keys)
 
     def verify(self) -> list[str]:
-        """Decode every chunk of the committed rows; the problems found (empty: the store is
-        whole). Opening already checked the metadata and, where it can, that no chunk is
-        missing (`kstar_rl.data.validation`); this reads everything, so it takes as long as
-        one pass over the data. ``python -m kstar_rl.data.verify STORE`` runs it."""
-        return undecodable_chunks(self._arrays, self._length, self._reader)
+        """Every chunk of the committed rows present (images included) and decodable; the
+        problems found (empty: the store is whole). Opening already checked the metadata and
+        the other arrays' chunks (`kstar_rl.data.validation`); this reads everything, so it
+        takes one pass over the data. ``python -m kstar_rl.data.verify STORE`` runs it."""
+        gaps = (
+            chunk_gaps(self._arrays, self._length, self.store_path)
+            if self._info.get("chunks_complete")
+            else []
+        )
+        return gaps + undecodable_chunks(self._arrays, self._length, self._reader)
 
     def set_attributes(self, **attributes: Any) -> None:
         """Add or change dataset attributes (JSON-serialisable values)."""

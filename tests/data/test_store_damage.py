@@ -64,14 +64,21 @@ def test_keyframes_outside_their_episode_are_refused(store):
 
 
 def test_a_deleted_chunk_is_named_with_its_key_and_rows(store):
-    chunk = Path(store, "data", "rgb", "front", "c", "15", "0", "0", "0")
-    assert chunk.exists()
-    chunk.unlink()
+    Path(store, "data", "joint_pos", "c", "0", "0").unlink()
     with pytest.raises(
         StoreError,
-        match=r"'data/rgb/front' is missing 1 chunk of its committed rows: rows \[15, 16\)",
+        match=r"'data/joint_pos' is missing 1 chunk of its committed rows: rows \[0, 31\)",
     ):
         ZarrStorage(store)
+
+
+def test_a_deleted_image_chunk_is_found_by_verify(store):
+    """Image chunks (one per frame) are listed by `verify` only: opening would list every frame."""
+    Path(store, "data", "rgb", "front", "c", "15", "0", "0", "0").unlink()
+    problems = ZarrStorage(store).verify()
+    assert problems == [
+        f"{store!r}: 'data/rgb/front' is missing 1 chunk of its committed rows: rows [15, 16)"
+    ]
 
 
 def test_a_corrupted_chunk_names_store_key_and_chunk_and_verify_exits_nonzero(store, capsys):
