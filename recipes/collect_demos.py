@@ -19,24 +19,36 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
+from kstar_rl.envs.scene import CAMERAS
+from kstar_rl.recipe_settings import COUNT, FLAG, SEED, Setting, check_settings
 from kstar_rl.training import PRESETS
+
+SETTINGS = {
+    "tasks": Setting(list, item=str, choices=sorted(EXPERTS)),
+    "episodes": Setting(int, minimum=0),
+    "out": Setting(str),
+    "workers": COUNT,
+    "first_seed": SEED,
+    "preset": Setting(str, choices=sorted(PRESETS), nullable=True),
+    "cameras": Setting(list, item=str, choices=CAMERAS),
+    "image_size": Setting(int, minimum=8),
+    "depth": FLAG,
+    "points": FLAG,
+    "progress": FLAG,
+}
 
 
 @hydra.main(config_path="config", config_name="collect_demos", version_base=None)
 def main(cfg: DictConfig) -> None:
+    check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "collect_demos")
     tasks = list(cfg.tasks)
-    unknown = sorted(set(tasks) - set(EXPERTS))
-    if unknown:
-        raise ValueError(f"no expert for task(s) {unknown}; experts: {sorted(EXPERTS)}")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.preset is not None and cfg.preset not in PRESETS:
-        raise ValueError(f"preset must be one of {sorted(PRESETS)} or null, got {cfg.preset!r}")
     for task in tasks:
         common = dict(first_seed=int(cfg.first_seed), workers=int(cfg.workers))
         if cfg.preset is not None:  # record exactly what the preset's policy observes

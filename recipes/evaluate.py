@@ -27,12 +27,32 @@ from tqdm import tqdm
 
 from kstar_rl.checkpoints import checkpoint_stores
 from kstar_rl.data import ZarrStorage
-from kstar_rl.evaluation import evaluate
+from kstar_rl.envs.tasks import TASKS
+from kstar_rl.evaluation import COLLECTORS, evaluate
+from kstar_rl.modules.config import SAMPLERS
+from kstar_rl.recipe_settings import COUNT, FLAG, SEED, Setting, check_settings
 from kstar_rl.training import load_checkpoint, load_policy
+
+SETTINGS = {
+    "checkpoint": Setting(str, exists=True),
+    "task": Setting(str, choices=sorted(TASKS), nullable=True),
+    "device": Setting(str),
+    "episodes": COUNT,
+    "first_seed": SEED,
+    "steps": Setting(int, minimum=1, nullable=True),
+    "sampler": Setting(str, choices=SAMPLERS, nullable=True),
+    "ik_posture": FLAG,
+    "video_episodes": Setting(int, minimum=0),
+    "ema": FLAG,
+    "workers": COUNT,
+    "collector": Setting(str, choices=COLLECTORS),
+    "progress": FLAG,
+}
 
 
 @hydra.main(config_path="config", config_name="evaluate", version_base=None)
 def main(cfg: DictConfig) -> None:
+    check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "evaluate")
     if cfg.task:
         tasks = [cfg.task]
     else:

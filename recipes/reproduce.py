@@ -39,10 +39,12 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.evaluation import evaluate, mean_gap_interval
+from kstar_rl.recipe_settings import COUNT, FLAG, Setting, check_settings
 from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
 
 # method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
@@ -85,6 +87,26 @@ SUITES = {
         ("no kinematics", {"use_kinematics": False}),
         ("no graph, no kinematics", {"use_graph": False, "use_kinematics": False}),
     ],
+}
+
+
+SETTINGS = {
+    "suite": Setting(str, choices=[*SUITES, "all"]),
+    "preset": Setting(str, choices=sorted(PRESETS)),
+    "variants": Setting(list, item=str, nullable=True),
+    "tasks": Setting(list, item=str, choices=sorted(EXPERTS)),
+    "seeds": Setting(list, item=int, minimum=0),
+    "demos": COUNT,
+    "steps": COUNT,
+    "batch_size": COUNT,
+    "episodes": COUNT,
+    "eval_every": Setting(int, minimum=0),
+    "eval_episodes": COUNT,
+    "workers": COUNT,
+    "anchor_last": FLAG,
+    "progress": FLAG,
+    "data_dir": Setting(str),
+    "out_dir": Setting(str),
 }
 
 
@@ -378,6 +400,8 @@ def plots(results: list[dict], summary: dict, out: Path) -> list[Path]:
 
 @hydra.main(config_path="config", config_name="reproduce", version_base=None)
 def main(cfg: DictConfig) -> None:
+    check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "reproduce")
+    cells(cfg)  # unknown suites and variants, before anything is collected
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     command_line = list(hydra.core.hydra_config.HydraConfig.get().overrides.task)

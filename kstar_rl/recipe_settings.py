@@ -1,0 +1,87 @@
+"""Checks of a recipe's settings, run before it collects, trains or writes anything.
+
+Hydra passes an override such as ``episodes=abc`` through as a string, and a setting out of
+range would otherwise surface late (after a collection, inside a backward pass). Each recipe
+declares its settings as `Setting` rules; `check_settings` tests them all and raises one
+`SettingsError` listing every bad setting with its value and what was expected.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+
+class SettingsError(ValueError):
+    """One or more recipe settings with a value the recipe cannot use."""
+
+
+@dataclass(frozen=True)
+class Setting:
+    """What one setting accepts.
+
+    kind: ``int``, ``float``, ``bool``, ``str`` or ``list`` (a list's items are checked
+    against ``item`` when given). minimum: the smallest number allowed. choices: the values
+    allowed (for a list: its items'). nullable: ``null`` is allowed. exists: a path (or list
+    of paths) that must exist.
+    """
+
+    kind: type
+    minimum: float | None = None
+    choices: Sequence[Any] | None = None
+    nullable: bool = False
+    exists: bool = False
+    item: type | None = None
+
+    def problem(self, value: Any) -> str | None:
+        """Why ``value`` is refused, or None."""
+        if value is None:
+            return None if self.nullable else "expected a value, got null"
+        values = value if self.kind is list else [value]
+        if self.kind is list:
+            if isinstance(value, str) or not isinstance(value, Sequence):
+                return f"expected a list, got {value!r}"
+        for one in values:
+            reason = self._item_problem(one, self.item if self.kind is list else self.kind)
+            if reason:
+                return reason
+        return None
+
+    def _item_problem(self, value: Any, kind: type | None) -> str | None:
+        if kind is int and (isinstance(value, bool) or not isinstance(value, int)):
+            return f"expected an integer, got {value!r}"
+        if kind is float and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            return f"expected a number, got {value!r}"
+        if kind is bool and not isinstance(value, bool):
+            return f"expected true or false, got {value!r}"
+        if kind is str and not isinstance(value, str):
+            return f"expected a string, got {value!r}"
+        if self.minimum is not None and isinstance(value, (int, float)) and value < self.minimum:
+            return f"expected >= {self.minimum}, got {value!r}"
+        if self.choices is not None and value not in self.choices:
+            return f"expected one of {list(self.choices)}, got {value!r}"
+        if self.exists and not _exists(str(value)):
+            return f"no such file or directory: {value!r}"
+        return None
+
+
+def _exists(path: str) -> bool:
+    return "://" in path or os.path.exists(path)  # URLs are checked when opened
+
+
+def check_settings(settings: Mapping[str, Any], rules: Mapping[str, Setting], recipe: str) -> None:
+    """Raise a `SettingsError` naming every setting of ``settings`` its rule refuses."""
+    problems = []
+    for name, rule in rules.items():
+        reason = rule.problem(settings.get(name))
+        if reason:
+            problems.append(f"  {name}: {reason}")
+    if problems:
+        raise SettingsError(f"{recipe}: bad settings\n" + "\n".join(problems))
+
+
+COUNT = Setting(int, minimum=1)
+SEED = Setting(int, minimum=0)
+FLAG = Setting(bool)
