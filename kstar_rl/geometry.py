@@ -31,10 +31,12 @@ def as_position(value, name: str = "position") -> np.ndarray:
 def as_unit_quaternion(value, name: str = "quaternion") -> np.ndarray:
     """A (w, x, y, z) quaternion normalised to unit length; zero or non-finite raises."""
     q = as_finite_vector(value, 4, name, " as (w, x, y, z)")
-    norm = float(np.linalg.norm(q))
-    if norm < QUATERNION_NORM_EPS:
+    largest = float(np.max(np.abs(q)))
+    scaled = q / largest if largest > 0 else q  # the norm of 1e308s would overflow to inf
+    norm = largest * float(np.linalg.norm(scaled))
+    if not norm >= QUATERNION_NORM_EPS:
         raise ValueError(f"{name} has norm {norm:.3g}; a rotation needs a non-zero quaternion")
-    return q / norm
+    return scaled / np.linalg.norm(scaled)
 
 
 def quaternion_to_matrix(quaternion: np.ndarray) -> np.ndarray:
