@@ -21,6 +21,9 @@ def test_rollout_and_collector():
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         rollout = env.rollout(2, actor)
     assert rollout["action"].shape == (2, 16)
+    # the env executes the chunk's first keyframe (the chunk's keyframes differ: this can fail)
+    assert torch.equal(rollout["action"], rollout["action_chunk"][:, 0])
+    assert not torch.allclose(rollout["action_chunk"][:, 0], rollout["action_chunk"][:, -1])
     assert rollout["predicted_joint_pos"].shape == (2, 2, 14)
     assert rollout["next", "observation", "joint_pos"].shape == (2, 3, 14)
     collector = Collector(
