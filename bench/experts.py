@@ -1,9 +1,10 @@
 """Scripted-expert success per task over seeded episodes (the table of docs/tasks.md).
 
     python bench/experts.py [--episodes 100] [--tasks lift_ball push_box] [--workers 2]
+    python bench/experts.py --first-seed 20000   # a range kept back from development
 
-Seeds 0..N-1 (the demonstration seeds). An episode that raises counts as a failure and its
-error is printed; the run goes on.
+Seeds first_seed..first_seed+N-1 (default 0: the demonstration seeds). An episode that raises
+counts as a failure and its error is printed; the run goes on.
 """
 
 from __future__ import annotations
@@ -55,9 +56,11 @@ def main():
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--tasks", nargs="*", default=sorted(TASKS))
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    parser.add_argument("--first-seed", type=int, default=0)
     args = parser.parse_args()
+    first, last = args.first_seed, args.first_seed + args.episodes
     jobs = [
-        (task, list(range(w, args.episodes, args.workers)))
+        (task, list(range(first + w, last, args.workers)))
         for task in args.tasks
         for w in range(args.workers)
     ]
@@ -66,7 +69,7 @@ def main():
     by_task: dict[str, list[dict]] = {t: [] for t in args.tasks}
     for (task, _), rows in zip(jobs, results, strict=True):
         by_task[task] += rows
-    print(f"\n{args.episodes} seeded episodes per task (seeds 0..{args.episodes - 1})\n")
+    print(f"\n{args.episodes} seeded episodes per task (seeds {first}..{last - 1})\n")
     print(
         "| task | success | 95% CI | keyframes (mean) | episodes with IK failure | "
         "with arm-arm contact | sim s / episode | wall s / episode | errors |"

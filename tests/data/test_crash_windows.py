@@ -75,7 +75,7 @@ def test_a_kill_at_every_write_boundary_leaves_a_store_that_resumes(
     tmp_path, monkeypatch, reference
 ):
     (seeds, frames), writes = reference
-    assert seeds == [0, 2] and writes > 30  # creation, key registration, two appends, records
+    assert seeds == [0, 2] and writes > 100  # creation, key registration, two appends, records
     for k in range(writes):
         path = str(tmp_path / f"killed_{k}.zarr")
         with killed_at(k, monkeypatch), pytest.raises(Killed):
