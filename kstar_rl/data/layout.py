@@ -10,7 +10,9 @@ A store is a Zarr group laid out like Diffusion Policy's ``ReplayBuffer``::
     meta/keyframe_ends         int64, exclusive end of each episode's run in keyframe_index
 
 The root attributes hold ``kstar_rl``: the format version, the dataset attributes (robot,
-task, instruction, control rate) and, once computed, per-key statistics. A store without them
+task, instruction, control rate), the registered keys, ``chunks_complete`` (every chunk is
+stored, so a missing one is damage; set by stores created since it existed) and, once
+computed, per-key statistics. The root is created with them in one write. A store without them
 but with ``data/`` and ``meta/episode_ends`` is read as a foreign Diffusion-Policy store.
 """
 

@@ -104,3 +104,45 @@ def test_kill_9_loses_no_committed_episode_and_collection_resumes(tmp_path):
     np.testing.assert_array_equal(
         resumed.get(slice(0, len(frames)))["joint_pos"].numpy(), frames["joint_pos"].numpy()
     )
+
+
+@pytest.mark.slow
+def test_random_kills_of_a_real_collection_never_break_resume(tmp_path):
+    """SIGKILL a real collection process at random moments, 12 times in a row, from the very
+    first write on; after each kill the store (if any) reopens with its committed episodes
+    unchanged, and the last run finishes the count with every seed once."""
+    out = tmp_path / "demos"
+    store = str(out / "lift_ball.zarr")
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "collect_demos.py"),
+        "tasks=[lift_ball]",
+        "episodes=12",
+        f"out={out}",
+        "progress=false",
+    ]
+    rng = np.random.default_rng(0)
+    committed: dict[int, np.ndarray] = {}
+    for _ in range(12):
+        child = subprocess.Popen(
+            command,
+            cwd=ROOT,
+            env={**os.environ, "MUJOCO_GL": "egl"},
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        time.sleep(float(rng.uniform(2.0, 9.0)))  # imports take ~4 s: some kills hit creation
+        child.kill()
+        child.wait()
+        if not Path(store, "zarr.json").exists():
+            continue
+        storage = ZarrStorage(store)
+        for episode, seed in enumerate(storage.episode_seeds.tolist()):
+            start, end = storage.episode_bounds(episode)
+            joints = storage.get(slice(start, end))["joint_pos"].numpy()
+            if seed in committed:
+                np.testing.assert_array_equal(joints, committed[seed])
+            committed[seed] = joints
+    report = collect(store, CollectionConfig("lift_ball", 12))
+    assert report.committed == 12
+    assert ZarrStorage(store).episode_seeds.tolist() == list(range(12))
