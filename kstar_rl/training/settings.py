@@ -8,12 +8,14 @@ overrides what it names.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from kstar_rl.devices import PRECISIONS
+from kstar_rl.data.windows import ACTION_SOURCES
+from kstar_rl.devices import PRECISIONS, resolve_device
 from kstar_rl.modules import KStarConfig, VisionConfig
 
 
@@ -39,6 +41,7 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset(KStarConfig.paper, 150_000, 64, 2e-4, 1e-6, 5_000, 0.999),
 }
 PRESET_FIELDS = ("steps", "batch_size", "lr", "weight_decay", "warmup_steps", "ema_decay")
+LOGGERS = ("csv", "tensorboard", "wandb", "mlflow")  # TorchRL's get_logger; "" or None: none
 
 
 @dataclass
@@ -101,6 +104,29 @@ class TrainSettings:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
         if not self.stores:
             raise ValueError("store must name at least one demonstration store")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+        resolve_device(self.device)  # 'tpu', or a GPU that is not there: refused now
+        if self.logger not in (*LOGGERS, "", None):
+            raise ValueError(f"logger must be one of {LOGGERS} or null, got {self.logger!r}")
+        if self.action_source not in ACTION_SOURCES:
+            raise ValueError(
+                f"action_source must be one of {ACTION_SOURCES}, got {self.action_source!r}"
+            )
+        if self.resume is not None and not isinstance(self.resume, str):
+            raise ValueError(f"resume must be a checkpoint path or 'latest', got {self.resume!r}")
+        self._check_model_overrides()
+
+    def _check_model_overrides(self) -> None:
+        """Unknown or invalid ``model`` overrides are refused before any data is opened."""
+        known = {f.name for f in dataclasses.fields(KStarConfig)}
+        unknown = sorted(set(self.model) - known)
+        if unknown:
+            raise ValueError(
+                f"model overrides {unknown} are not KStarConfig fields; known: {sorted(known)}"
+            )
+        default = PRESETS[self.preset].model()
+        self.model_config(default.robot, default.n_objects)  # KStarConfig checks the values
 
     @property
     def stores(self) -> list[str]:

@@ -162,6 +162,13 @@ def test_bad_training_settings_are_refused_before_anything_runs(stores, tmp_path
         ({"lr": "abc"}, "lr must be a number"),
         ({"preset": "huge"}, "preset must be one of"),
         ({"precision": "fp8"}, "precision must be one of"),
+        ({"seed": "a"}, "seed must be an integer >= 0, got 'a'"),
+        ({"device": "tpu"}, "device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got 'tpu'"),
+        ({"logger": "wandbx"}, "logger must be one of"),
+        ({"action_source": "x"}, "action_source must be one of"),
+        ({"resume": 5}, "resume must be a checkpoint path"),
+        ({"model": {"use_grph": False}}, r"model overrides \['use_grph'\] are not KStarConfig"),
+        ({"model": {"history": -1}}, "history must be >= 0"),
     ):
         with pytest.raises(ValueError, match=message):
             TrainSettings(store=stores["lift_ball"], out_dir=str(tmp_path), **change)
