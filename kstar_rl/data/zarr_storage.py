@@ -110,9 +110,13 @@ class ZarrStorage(Storage):
         if not existing:
             # one write creates the root with this library's attributes: a store is either
             # absent or marked as ours, never an unmarked group (a crash between the two)
+            # (mode "a" creates without deleting what a folder that is not a group holds)
             info = self._new_info(attributes)
             self._root = zarr.open_group(
-                self.store_path, mode="w", attributes={layout.ATTRIBUTES_KEY: info}, **options
+                self.store_path,
+                mode="w" if self.mode == "w" else "a",
+                attributes={layout.ATTRIBUTES_KEY: info},
+                **options,
             )
         info = dict(self._root.attrs.get(layout.ATTRIBUTES_KEY, {}))
         # creation writes the attributes first, so a half-created store is never foreign

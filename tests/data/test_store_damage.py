@@ -97,3 +97,11 @@ def test_a_corrupted_chunk_names_store_key_and_chunk_and_verify_exits_nonzero(st
     result = subprocess.run(command, capture_output=True, text=True, timeout=120)
     assert result.returncode == 1
     assert f"DAMAGED {store}: 1 problem" in result.stdout and "joint_pos" in result.stdout
+
+
+def test_creating_a_store_in_an_existing_folder_deletes_nothing_there(tmp_path):
+    folder = tmp_path / "notes"
+    folder.mkdir()
+    (folder / "keep.txt").write_text("mine")
+    ZarrStorage(str(folder), mode="a", attributes=ATTRIBUTES)
+    assert (folder / "keep.txt").read_text() == "mine"
