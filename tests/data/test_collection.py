@@ -21,6 +21,25 @@ ROOT = Path(__file__).resolve().parents[2]
 LIFT_BALL_FAILING_SEED = 56  # the one seed of 0..99 the lift_ball expert fails (docs/tasks.md)
 
 
+def start_collection(out: Path, episodes: int, stderr) -> subprocess.Popen:
+    """The collection recipe on lift_ball in its own process, as a user would start it."""
+    command = [
+        sys.executable,
+        str(ROOT / "recipes" / "collect_demos.py"),
+        "tasks=[lift_ball]",
+        f"episodes={episodes}",
+        f"out={out}",
+        "progress=false",
+    ]
+    return subprocess.Popen(
+        command,
+        cwd=ROOT,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        stdout=subprocess.DEVNULL,
+        stderr=stderr,
+    )
+
+
 def test_episode_frames_mark_the_action_taken_at_each_frame():
     env = BimanualEnv("lift_ball", record=True)
     episode = rollout(env, make_expert(env), 0)
@@ -55,21 +74,7 @@ def test_collect_keeps_successes_records_failures_and_resumes(tmp_path):
 def test_kill_9_loses_no_committed_episode_and_collection_resumes(tmp_path):
     out = tmp_path / "demos"
     store = str(out / "lift_ball.zarr")
-    command = [
-        sys.executable,
-        str(ROOT / "recipes" / "collect_demos.py"),
-        "tasks=[lift_ball]",
-        "episodes=40",
-        f"out={out}",
-        "progress=false",
-    ]
-    child = subprocess.Popen(
-        command,
-        cwd=ROOT,
-        env={**os.environ, "MUJOCO_GL": "egl"},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    child = start_collection(out, 40, stderr=subprocess.PIPE)
     seen, deadline = None, time.monotonic() + 240
     try:
         while time.monotonic() < deadline and child.poll() is None:
@@ -113,24 +118,10 @@ def test_random_kills_of_a_real_collection_never_break_resume(tmp_path):
     unchanged, and the last run finishes the count with every seed once."""
     out = tmp_path / "demos"
     store = str(out / "lift_ball.zarr")
-    command = [
-        sys.executable,
-        str(ROOT / "recipes" / "collect_demos.py"),
-        "tasks=[lift_ball]",
-        "episodes=12",
-        f"out={out}",
-        "progress=false",
-    ]
     rng = np.random.default_rng(0)
     committed: dict[int, np.ndarray] = {}
     for _ in range(12):
-        child = subprocess.Popen(
-            command,
-            cwd=ROOT,
-            env={**os.environ, "MUJOCO_GL": "egl"},
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
+        child = start_collection(out, 12, stderr=subprocess.DEVNULL)
         time.sleep(float(rng.uniform(2.0, 9.0)))  # imports take ~4 s: some kills hit creation
         child.kill()
         child.wait()
