@@ -4,7 +4,7 @@ The head predicts the joint angles of both arms at each target keyframe, kept in
 joint limits by a tanh around the middle of the range. FK (pytorch-kinematics, with its
 analytical Jacobian) turns them into TCP poses, encoded like the actions (normalised position
 and 6-D rotation) so that the denoiser conditions on them. The diffusion loss's gradient
-reaches the head through H_R (tests/modules/test_gradients.py).
+reaches the head through H_R (tests/modules/test_gradients_and_training.py).
 """
 
 from __future__ import annotations
