@@ -269,7 +269,7 @@ class KStarDiffuser(nn.Module):
             if "graph_nodes" in observation.keys():
                 nodes = observation.get("graph_nodes")
             else:
-                nodes = self.graph_features._apply_transform(observation.get("joint_pos").float())
+                nodes = self.graph_features.node_features(observation.get("joint_pos").float())
             parts.append(self.graph_encoder(nodes))
         joints = None
         if self.kinematic_head is not None:

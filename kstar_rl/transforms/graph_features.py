@@ -47,6 +47,11 @@ class RobotGraphFeatures(Transform):
         return self.graph.num_nodes, self.graph.feature_dim
 
     def _apply_transform(self, joint_angles: torch.Tensor) -> torch.Tensor:
+        return self.node_features(joint_angles)
+
+    def node_features(self, joint_angles: torch.Tensor) -> torch.Tensor:
+        """``[..., T, n_joints]`` joint angles -> ``[..., nodes, features]``: what the transform
+        writes, for callers that hold the angles without a TensorDict (the policy itself)."""
         expected = (self.graph.timesteps, self.robot.n_joints)
         if joint_angles.shape[-2:] != expected:
             raise ValueError(
