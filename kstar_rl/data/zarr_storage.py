@@ -8,12 +8,19 @@ drops them before appending. Two read modes: lazy (default; decoded chunks cache
 budget, memory flat however large the store) and ``cache=True`` (everything decompressed once
 into memory, for small datasets). Local paths and any fsspec URL that zarr opens work.
 
-Example:
+Example (an in-memory store; a collected one is opened by its path, e.g.
+``ZarrStorage("data/demos/lift_ball.zarr", cache=True)``):
     >>> from torchrl.data import ReplayBuffer, SliceSampler
-    >>> storage = ZarrStorage("data/demos/lift_ball.zarr", cache=True)
+    >>> attributes = {"robot": "panda", "task": "lift_ball", "control_rate": 50}
+    >>> writer = ZarrStorage("memory://example/lift_ball.zarr", mode="w", attributes=attributes)
+    >>> writer.append_episode({"joint_pos": np.zeros((20, 14), np.float32)}, keyframes=[19])
+    0
+    >>> storage = ZarrStorage("memory://example/lift_ball.zarr", cache=True)
     >>> sampler = SliceSampler(slice_len=8, ends=storage.episode_end_mask(), cache_values=True,
     ...                        truncated_key=None, init_key=None)  # None: no extra reads
     >>> rb = ReplayBuffer(storage=storage, sampler=sampler, batch_size=64, collate_fn=as_batch)
+    >>> rb.sample()["joint_pos"].shape
+    torch.Size([64, 14])
 
 ``get`` already returns a batched TensorDict, so replay buffers take ``collate_fn=as_batch``.
 """
