@@ -15,13 +15,13 @@ from kstar_rl.data.layout import StoreError
 from kstar_rl.data.zarr_storage import ZarrStorage
 
 
-def verify_store(path: str) -> list[str]:
-    """The problems of the store at ``path`` (empty when it is whole)."""
+def verify_store(path: str) -> tuple[ZarrStorage | None, list[str]]:
+    """The store at ``path`` (None if it cannot be opened) and its problems (empty: whole)."""
     try:
         storage = ZarrStorage(path)
     except StoreError as error:
-        return [str(error)]
-    return storage.verify()
+        return None, [str(error)]
+    return storage, storage.verify()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -29,14 +29,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("stores", nargs="+", help="store paths or URLs")
     damaged = 0
     for path in parser.parse_args(argv).stores:
-        problems = verify_store(path)
+        storage, problems = verify_store(path)
         damaged += bool(problems)
         if problems:
             print(f"DAMAGED {path}: {len(problems)} problem{'s' * (len(problems) != 1)}")
             for problem in problems:
                 print(f"  {problem}")
         else:
-            storage = ZarrStorage(path)
             print(f"ok {path}: {storage.n_episodes} episodes, {len(storage)} frames")
     return 1 if damaged else 0
 
