@@ -1,11 +1,14 @@
-"""pick_laptop's success means the laptop left the block: a lid opened on a laptop still lying
-there raises the lid's centre past RLBench's 1.2 cm threshold, and must not count."""
+"""pick_laptop's success means the laptop is held and left the block: a lid opened on a laptop
+still lying there raises the lid's centre past RLBench's 1.2 cm threshold, and must not count;
+nor must a laptop raised by a finger that bumps it without holding it."""
 
 import mujoco
 import numpy as np
 import pytest
 
 from kstar_rl.envs import BimanualEnv
+from kstar_rl.envs.experts import make_expert
+from kstar_rl.envs.experts.base import rollout
 
 
 @pytest.fixture(scope="module")
@@ -22,6 +25,7 @@ def _laptop_pose(env):
 
 def test_a_laptop_at_rest_is_not_lifted(env):
     env.reset(seed=0)
+    assert not env.task.lifted(env.data)
     assert not env.task.success(env.model, env.data)
 
 
@@ -32,7 +36,7 @@ def test_an_opened_lid_is_not_a_lift(env, opening):
     mujoco.mj_forward(env.model, env.data)
     lid = env.data.geom_xpos[env.model.geom("laptop_lid").id, 2]
     assert lid >= env.task.rest_height + 0.012  # the lid alone would pass RLBench's test
-    assert not env.task.success(env.model, env.data)
+    assert not env.task.lifted(env.data)
 
 
 @pytest.mark.parametrize("raise_by, lifted", [(0.005, False), (0.02, True)])
@@ -41,7 +45,7 @@ def test_the_closed_laptop_raised_off_the_block(env, raise_by, lifted):
     address, pose = _laptop_pose(env)
     env.data.qpos[address + 2] = pose[2] + raise_by
     mujoco.mj_forward(env.model, env.data)
-    assert env.task.success(env.model, env.data) is lifted
+    assert env.task.lifted(env.data) is lifted
 
 
 def test_tilted_up_by_its_front_corner_counts(env):
@@ -64,4 +68,13 @@ def test_tilted_up_by_its_front_corner_counts(env):
     env.data.qpos[address : address + 3] = new_centre
     env.data.qpos[address + 3 : address + 7] = new_quat
     mujoco.mj_forward(env.model, env.data)
-    assert env.task.success(env.model, env.data)
+    assert env.task.lifted(env.data)
+    # no hand holds it: a corner bumped up by a finger sliding under it is no pick
+    assert not env.task.held(env.data)
+    assert not env.task.success(env.model, env.data)
+
+
+def test_the_experts_lift_is_held(env):
+    episode = rollout(env, make_expert(env), seed=0)
+    assert episode.success
+    assert env.task.held(env.data) and env.task.lifted(env.data)

@@ -6,6 +6,15 @@ Closed loop: every stroke is planned from the box's current pose; both hands end
 line across the push direction, so a box that turned during one stroke is squared up by the
 next. The fingers lie across the push so that the two fingers' mirror-image side faces touch
 the box (with the fingers along the push, one finger's slanted back face shoves it sideways).
+
+The box starts in front of the right arm, so the left hand works under the right arm at the
+start. The transit from home takes three keyframes so that the arms do not touch there
+(info["self_collision"]): the right hand first swings out (against the push) and up, which puts
+its elbow on the outer side; then the left hand alone goes to its approach pose; then the right
+hand to its own. Moving both at once, the left wrist crossed the right forearm's path in every
+episode; the right hand going to its approach pose first puts its forearm over the left's.
+At the end of the push the right arm reaches across to the left's side, and the forearms can
+still touch there (docs/tasks.md).
 """
 
 from __future__ import annotations
@@ -26,6 +35,9 @@ MIN_STROKE = 0.04  # a shorter stroke barely loads the servos and the 50 kg box 
 # and 60% of first keyframes end more than 3 cm off (the arms jam), which a policy's millimetre
 # errors turn into a lottery; at 0.15 (2 cm above the box top) 2/20 and 3%.
 APPROACH_HEIGHT = 0.15
+# the right hand's first transit keyframe: this far from its approach pose against the push
+# and up (m); it turns the right elbow outward before the left hand comes under the arm
+RIGHT_SWING_OUT = (0.20, 0.10)
 
 
 class PushBoxExpert(Expert):
@@ -36,8 +48,7 @@ class PushBoxExpert(Expert):
     stroke = (0.10, 0.14)  # box travel per keyframe (m)
     lead = 0.03  # hands aim this far beyond the face, so the servos press on it
     # The left hand takes the -x end (nearer the bases): with the +x end its forearm crosses over
-    # the right hand for the whole push. Either way the left hand brushes the right forearm at
-    # the start, which info["self_collision"] reports.
+    # the right hand for the whole push, and the arms touch in every episode.
     left_end = -1
 
     def plan(self, rng):
@@ -46,7 +57,7 @@ class PushBoxExpert(Expert):
             rng.uniform(*r) for r in (self.ends, self.push_height, self.overshoot)
         )
         self._goal = TARGET_CENTRE[1] - SUCCESS_PATCH_HALF[1] - BOX_HALF[1] + overshoot
-        self._phase, self._strokes = "above", 0
+        self._phase, self._strokes = "swing_out", 0
         return []
 
     def act(self, observation):
@@ -60,10 +71,12 @@ class PushBoxExpert(Expert):
         contacts = [box_frame.to_world([s * self._ends, behind, 0.0]) for s in self._signs]
         along = [(c - task.frame.position) @ push for c in contacts]
         progress = (box_frame.position - task.frame.position) @ push
-        if self._phase in ("above", "lower"):
-            height = APPROACH_HEIGHT if self._phase == "above" else self._height
-            self._phase = "lower" if self._phase == "above" else "push"
-            return self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + height)
+        if self._phase in ("swing_out", "left_in", "right_in"):
+            approach = self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + APPROACH_HEIGHT)
+            return self._transit(approach, observation["tcp_pose"])
+        if self._phase == "lower":
+            self._phase = "push"
+            return self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + self._height)
         if self._phase == "push":
             remaining = self._goal - progress
             if remaining > 0.005 and self._strokes < MAX_STROKES:
@@ -77,6 +90,22 @@ class PushBoxExpert(Expert):
             self._phase = "retract"
             return self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + APPROACH_HEIGHT)
         return None
+
+    def _transit(self, approach: np.ndarray, tcp_pose: np.ndarray) -> np.ndarray:
+        """The next of the three transit keyframes from home to the approach poses: right
+        hand out, left hand in, right hand in. A hand that waits holds its present pose."""
+        hands = approach.reshape(2, 8).copy()
+        if self._phase == "swing_out":
+            back, up = RIGHT_SWING_OUT
+            hands[1, :3] += -back * self.env.task.frame.direction([0, 1, 0]) + [0.0, 0.0, up]
+            waiting, self._phase = 0, "left_in"
+        elif self._phase == "left_in":
+            waiting, self._phase = 1, "right_in"
+        else:
+            waiting, self._phase = None, "lower"
+        if waiting is not None:
+            hands[waiting, :7] = tcp_pose[waiting]
+        return hands.reshape(-1).astype(np.float32)
 
     @property
     def _signs(self):

@@ -4,10 +4,13 @@ A closed laptop (base 0.347 x 0.253 x 0.015, 1.35 kg; lid 0.34 x 0.245 x 0.001, 
 hinge along the back edge) lies on a 12 kg holder block 0.4 x 0.3 x 0.1 with the front edges
 flush. Centred, it leaves the block no edge to get fingers under: one arm first pushes it
 sideways (non-prehensile) until an edge overhangs, the other grasps that edge (prehensile) and
-lifts. Success: the lid's centre 1.2 cm or more above its resting height (RLBench's threshold
-relative to the rest height), so a laptop tilted up off the block counts as lifted, and the
-base's centre 1.2 cm above its own, so that a lid flicked open (5.7 degrees lift its centre by
-1.2 cm) on a laptop still lying on the block does not.
+lifts. Success: the laptop is held and lifted. Lifted: the lid's centre 1.2 cm or more above
+its resting height (RLBench's threshold relative to the rest height), so a laptop tilted up off
+the block counts, and the base's centre 1.2 cm above its own, so that a lid flicked open (5.7
+degrees lift its centre by 1.2 cm) on a laptop still lying on the block does not. Held: every
+finger of one hand touches the laptop. Without it a finger that bumps the front corner while
+sliding under it lifts both centres by up to 2.1 cm for up to 0.9 s, and the laptop falls back
+when the jaws close: 5 of the expert's first 40 episodes ended "successful" that way.
 
 Randomisation: the task origin on the table and a yaw in ±10 degrees (RLBench: ±180). Turned
 further, the front corner the left hand takes swings towards the left arm's base, where its
@@ -19,7 +22,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from kstar_rl.envs.task import Task, add_free_body, set_free_pose
+from kstar_rl.envs.task import Task, add_free_body, finger_masks, geom_mask, set_free_pose, touching
+from kstar_rl.robots import make_robot
 
 HOLDER_HALF = np.array([0.15, 0.20, 0.05])  # task x (depth) x y (width) x z
 HOLDER_MASS = 12.0
@@ -86,6 +90,9 @@ class PickLaptop(Task):
         self._lid_geom = model.geom("laptop_lid").id
         self._base_geom = model.geom("laptop_base").id
         self._hinge_qpos = model.jnt_qposadr[model.joint("laptop_hinge").id]
+        self._laptop = geom_mask(model, [self._lid_geom, self._base_geom])
+        robot = make_robot(self.robot)
+        self._fingers = [finger_masks(model, robot, arm) for arm in robot.arm_names]
 
     def place(self, model, data, rng):
         f = self.frame
@@ -103,6 +110,14 @@ class PickLaptop(Task):
         self.base_rest_height = self.table_height + top + BASE_HALF[2]
 
     def success(self, model, data):
+        return self.lifted(data) and self.held(data)
+
+    def lifted(self, data) -> bool:
+        """Both the lid's and the base's centres at least `LIFT_THRESHOLD` above their rest."""
         lid = data.geom_xpos[self._lid_geom, 2] >= self.rest_height + LIFT_THRESHOLD
         base = data.geom_xpos[self._base_geom, 2] >= self.base_rest_height + LIFT_THRESHOLD
         return bool(lid and base)
+
+    def held(self, data) -> bool:
+        """Every finger of one hand touches the laptop (base or lid)."""
+        return any(all(touching(data, self._laptop, f) for f in hand) for hand in self._fingers)
