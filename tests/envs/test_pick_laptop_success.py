@@ -74,7 +74,10 @@ def test_tilted_up_by_its_front_corner_counts(env):
     assert not env.task.success(env.model, env.data)
 
 
-def test_the_experts_lift_is_held(env):
-    episode = rollout(env, make_expert(env), seed=0)
+# seeds 2, 3, 33: the push turned the laptop toward the left arm, and a level approach folded
+# the arm into the table and bumped the corner up without holding it
+@pytest.mark.parametrize("seed", [0, 2, 3, 33])
+def test_the_experts_lift_is_held(env, seed):
+    episode = rollout(env, make_expert(env), seed=seed)
     assert episode.success
     assert env.task.held(env.data) and env.task.lifted(env.data)

@@ -26,6 +26,11 @@ THICKNESS = 2 * BASE_HALF[2] + 2 * LID_HALF[2]
 # the lower finger then meets the laptop first and lifts the corner as the jaws close.
 GRASP_RAISE = 0.012
 MAX_STROKES = 3
+# The left hand starts its horizontal approach this far above the grasp height and descends
+# onto it while sliding in. Level with it, the hand folds the arm into the table and shoves the
+# laptop when the push has turned it a few degrees toward the left arm: 11 of seeds 0-99 failed
+# that way, 1 with the rise.
+APPROACH_RISE = 0.04
 LEAD = 0.01  # the hand aims this far past where the face should end, so the servo presses
 
 
@@ -98,7 +103,7 @@ class PickLaptopExpert(Expert):
         right_rest = self.env.tcp_poses()[1]
         right = (right_rest[:3], self._last_right_rotation(), CLOSED)
         left = [
-            (edge - 0.07 * forward, rot, OPEN),
+            (edge - 0.07 * forward + APPROACH_RISE * UP, rot, OPEN),
             (edge, rot, OPEN),
             (edge, rot, CLOSED),
             (edge + lift * UP, rot, CLOSED),
