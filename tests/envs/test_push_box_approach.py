@@ -34,4 +34,3 @@ def test_perturbed_transit_keyframes_are_reached_without_arm_contact():
     env.close()
     assert len(missed) <= 1, f"transit keyframes missed by > {REACHED} m: {missed}"
     assert not touched, f"arms touched during the transit (seed, keyframe): {touched}"
-
