@@ -58,8 +58,8 @@ class KeyframeWindowSampler(Sampler):
         anchor_last: also anchor at each episode's last keyframe, with every target that
             keyframe (``action_is_pad`` False: holding is what the demonstration does there).
 
-    The storage needs ``n_episodes``, ``episode_bounds(e)`` and ``keyframes(e)`` (a
-    `ZarrStorage` has them). The window table is rebuilt when the storage changes.
+    The storage needs ``n_episodes``, ``episode_bounds(e)``, ``keyframes(e)`` and ``revision``
+    (a `ZarrStorage` has them). The window table is rebuilt when the revision changes.
     """
 
     def __init__(
@@ -92,7 +92,7 @@ class KeyframeWindowSampler(Sampler):
 
     def windows(self, storage) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """All windows: rows ``[A, W]``, ``history_is_pad [A, n+1]``, ``action_is_pad [A, m]``."""
-        key = (id(storage), len(storage), storage._mutation_revision)
+        key = (id(storage), len(storage), storage.revision)
         if self._table_key != key:
             self._table = self._build(storage)
             self._table_key = key
@@ -136,8 +136,8 @@ class KeyframeWindowSampler(Sampler):
 
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         rows, history_pad, action_pad = self.windows(storage)
-        generator = getattr(storage, "_rng", None)
-        pick = torch.randint(len(rows), (batch_size,), generator=generator)
+        # the sampler's generator: `Sampler._rng`, which ReplayBuffer.set_rng sets (None: torch's)
+        pick = torch.randint(len(rows), (batch_size,), generator=self._rng)
         return rows[pick], {"history_is_pad": history_pad[pick], "action_is_pad": action_pad[pick]}
 
     def _empty(self) -> None:

@@ -324,6 +324,13 @@ class ZarrStorage(Storage):
         return len(self._ends)
 
     @property
+    def revision(self) -> int:
+        """A counter that grows with every write (episodes, keyframes): what caches derived
+        from the contents (`KeyframeWindowSampler`'s window table) key on. It is TorchRL's
+        `Storage` revision, which the writes here bump as TorchRL's own storages do."""
+        return int(self._mutation_revision)
+
+    @property
     def episode_ends(self) -> np.ndarray:
         """Exclusive end frame of each committed episode."""
         return self._ends.copy()

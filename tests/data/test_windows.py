@@ -132,3 +132,26 @@ def test_anchor_last_holds_the_final_keyframe(storage):
     ]
     commanded, _, _ = KeyframeWindowSampler(2, 2, anchor_last=True).windows(storage)
     assert commanded[3, 5:].tolist() == [19 - 8, 19 - 8]  # the command holding there
+
+
+def test_window_table_follows_writes_and_the_buffer_generator(store_path):
+    """The sampler's cache keys on `ZarrStorage.revision` (TorchRL's storage revision, which a
+    TorchRL change could stop bumping) and draws with the generator the buffer was given."""
+    rng = np.random.default_rng(0)
+    storage = ZarrStorage(store_path, mode="a", attributes=ATTRIBUTES)
+    storage.append_episode(synthetic_episode(rng, 20), keyframes=[5, 12, 19])
+    sampler = KeyframeWindowSampler(1, 1, command_lag=None)
+    before, revision = len(sampler.windows(storage)[0]), storage.revision
+    storage.append_episode(synthetic_episode(rng, 10), keyframes=[4, 9])
+    assert storage.revision > revision
+    assert len(sampler.windows(storage)[0]) == before + 2
+
+    buffer = keyframe_replay_buffer(
+        storage, batch_size=64, history=1, chunk=1, observation_keys=("tcp_pose",)
+    )
+    draws = []
+    for seed in (3, 3, 4):
+        buffer.set_rng(torch.Generator().manual_seed(seed))
+        torch.manual_seed(len(draws))  # the global generator differs each time: not used
+        draws.append(buffer.sample()["index"])
+    assert torch.equal(draws[0], draws[1]) and not torch.equal(draws[0], draws[2])
