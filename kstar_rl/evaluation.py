@@ -30,12 +30,21 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import ParallelEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
-from kstar_rl.data.windows import OBSERVATION_KEYS
 from kstar_rl.devices import resolve_device
 from kstar_rl.envs import make_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
 from kstar_rl.envs.ik_posture import IKPostureInAction
 from kstar_rl.envs.tasks import check_task_options, make_task
+from kstar_rl.keys import (
+    ACTION,
+    DENSE_OBSERVATION_KEYS,
+    EPISODE_ERROR,
+    EPISODE_SEED,
+    IK_FAILURE,
+    OBSERVATION,
+    SELF_COLLISION,
+    SUCCESS,
+)
 from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.modules.config import SAMPLERS
 from kstar_rl.observation import PolicyObservation
@@ -177,7 +186,7 @@ def policy_env(
         env_kwargs.setdefault("cameras", observation.camera_config())
     env = make_env(task, render_mode=render_mode, wrappers=wrappers, **env_kwargs)
     keys = (
-        [("observation", k) for k in OBSERVATION_KEYS]
+        [(OBSERVATION, k) for k in DENSE_OBSERVATION_KEYS]
         if observation is None
         else observation.nested_keys(instruction=False)
     )
@@ -238,7 +247,7 @@ class FailSafeActor(TensorDictModuleBase):
         try:
             return self.actor(tensordict)
         except Exception as error:
-            seeds = tensordict.get("episode_seed", None)
+            seeds = tensordict.get(EPISODE_SEED, None)
             seeds = [-1] if seeds is None else seeds.reshape(-1).tolist()
             with open(self.log, "a") as f:
                 for seed in seeds:
@@ -249,7 +258,7 @@ class FailSafeActor(TensorDictModuleBase):
                     }
                     f.write(json.dumps(record) + "\n")
             nan = torch.full((*tensordict.batch_size, self.action_dim), float("nan"))
-            tensordict.set("action", nan)
+            tensordict.set(ACTION, nan)
             return tensordict
 
 
@@ -291,12 +300,12 @@ class _EpisodeLedger:
         batch = batch.reshape(-1)
         nxt = batch["next"]
         traj = batch["collector", "traj_ids"].tolist()
-        seeds = nxt["episode_seed"].tolist()
+        seeds = nxt[EPISODE_SEED].tolist()
         done = nxt["done"].reshape(-1).tolist()
-        success = nxt["success"].reshape(-1).tolist()
-        error = nxt["episode_error"].reshape(-1).tolist()
-        ik = nxt["ik_failure"].reshape(len(batch), -1).any(-1).tolist()
-        collision = nxt["self_collision"].reshape(-1).tolist()
+        success = nxt[SUCCESS].reshape(-1).tolist()
+        error = nxt[EPISODE_ERROR].reshape(-1).tolist()
+        ik = nxt[IK_FAILURE].reshape(len(batch), -1).any(-1).tolist()
+        collision = nxt[SELF_COLLISION].reshape(-1).tolist()
         for i, t in enumerate(traj):
             e = self.open.setdefault(t, {"steps": 0, "ik": False, "collision": False})
             e["steps"] += 1

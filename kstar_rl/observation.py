@@ -17,12 +17,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from kstar_rl.envs.cameras import MODALITIES, CameraConfig
+from kstar_rl.envs.cameras import CameraConfig
+from kstar_rl.keys import (
+    DEPTH,
+    IMAGE_MODALITIES,
+    JOINT_POS,
+    LOW_DIM_KEYS,
+    OBSERVATION,
+    POINTS,
+    RGB,
+    TEXT_FEATURES,
+)
 
-JOINT_KEY = "joint_pos"
-LOW_DIM_KEYS = ("joint_pos", "gripper", "tcp_pose", "object_state")
-TEXT_FEATURES_KEY = "text_features"
-IMAGE_FRAME_RANKS = {"rgb": 3, "depth": 2, "points": 3}
+IMAGE_FRAME_RANKS = {RGB: 3, DEPTH: 2, POINTS: 3}
 
 
 class ObservationMismatchError(ValueError):
@@ -65,12 +72,12 @@ class PolicyObservation:
     @property
     def low_dim_keys(self) -> tuple[str, ...]:
         """Every low-dimensional key read (the state's, plus the joints when used)."""
-        extra = (JOINT_KEY,) if self.joints and JOINT_KEY not in self.state else ()
+        extra = (JOINT_POS,) if self.joints and JOINT_POS not in self.state else ()
         return (*self.state, *extra)
 
     @property
     def modalities(self) -> tuple[str, ...]:
-        return tuple(m for m in MODALITIES if getattr(self, m)) if self.cameras else ()
+        return tuple(m for m in IMAGE_MODALITIES if getattr(self, m)) if self.cameras else ()
 
     @property
     def image_keys(self) -> tuple[tuple[str, str], ...]:
@@ -80,10 +87,10 @@ class PolicyObservation:
     def nested_keys(self, instruction: bool = True) -> list[tuple[str, ...]]:
         """The ``("observation", ...)`` keys read: low-dim, then images, then (with
         ``instruction`` and language on) the instruction's feature, which has no history."""
-        keys = [("observation", k) for k in self.low_dim_keys]
-        keys += [("observation", *k) for k in self.image_keys]
+        keys = [(OBSERVATION, k) for k in self.low_dim_keys]
+        keys += [(OBSERVATION, *k) for k in self.image_keys]
         if instruction and self.instruction:
-            keys.append(("observation", TEXT_FEATURES_KEY))
+            keys.append((OBSERVATION, TEXT_FEATURES))
         return keys
 
     def camera_config(self) -> CameraConfig:

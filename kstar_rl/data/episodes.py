@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from kstar_rl.envs.experts.base import Episode
+from kstar_rl.keys import ACTION, KEYFRAME_ENDS, TIME
 
-FLOAT64_KEYS = ("time",)  # kept in double precision; every other float is stored as float32
+FLOAT64_KEYS = (TIME,)  # kept in double precision; every other float is stored as float32
 
 
 def episode_frames(episode: Episode) -> dict[str, np.ndarray]:
@@ -21,14 +22,14 @@ def episode_frames(episode: Episode) -> dict[str, np.ndarray]:
     if episode.keyframe_steps == 0:
         raise ValueError(f"episode {episode.seed} sent no action")
     trajectory = dict(episode.trajectory)
-    ends = trajectory.pop("keyframe_ends")
+    ends = trajectory.pop(KEYFRAME_ENDS)
     frames = {
         key: value.astype(np.float32)
         if value.dtype.kind == "f" and key not in FLOAT64_KEYS
         else value
         for key, value in trajectory.items()
     }
-    n_frames = len(frames["time"])
+    n_frames = len(frames[TIME])
     segment = np.searchsorted(ends, np.arange(n_frames), side="right")
-    frames["action"] = episode.actions[np.minimum(segment, episode.keyframe_steps - 1)]
+    frames[ACTION] = episode.actions[np.minimum(segment, episode.keyframe_steps - 1)]
     return frames

@@ -18,6 +18,8 @@ but with ``data/`` and ``meta/episode_ends`` is read as a foreign Diffusion-Poli
 
 from __future__ import annotations
 
+from kstar_rl.keys import EPISODE_SEED, KEYFRAME_ENDS
+
 FORMAT_VERSION = 1
 ATTRIBUTES_KEY = "kstar_rl"
 REQUIRED_ATTRIBUTES = ("robot", "task", "control_rate")
@@ -26,9 +28,7 @@ OPTIONAL_ATTRIBUTES = ("instruction",)
 DATA_GROUP = "data"
 META_GROUP = "meta"
 EPISODE_ENDS = "episode_ends"
-EPISODE_SEED = "episode_seed"
 KEYFRAME_INDEX = "keyframe_index"
-KEYFRAME_ENDS = "keyframe_ends"
 META_ARRAYS = (EPISODE_SEED, KEYFRAME_INDEX, KEYFRAME_ENDS, EPISODE_ENDS)  # write order
 UNCOMMITTED = -1  # fill value of the meta arrays: an entry resized but never written
 

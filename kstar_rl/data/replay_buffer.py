@@ -11,11 +11,11 @@ from torchrl.envs.transforms import Compose, Transform
 from kstar_rl.data.episode_writer import EpisodeWriter
 from kstar_rl.data.windows import (
     COMMAND_LAG,
-    OBSERVATION_KEYS,
     KeyframeWindow,
     KeyframeWindowSampler,
 )
 from kstar_rl.data.zarr_storage import ZarrStorage, as_batch
+from kstar_rl.keys import DENSE_OBSERVATION_KEYS
 
 
 def keyframe_replay_buffer(
@@ -25,7 +25,7 @@ def keyframe_replay_buffer(
     chunk: int = 2,
     *,
     cache: bool = True,
-    observation_keys: tuple[str, ...] = OBSERVATION_KEYS,
+    observation_keys: tuple[str, ...] = DENSE_OBSERVATION_KEYS,
     transforms: list[Transform] | None = None,
     prefetch: int | None = None,
     shard: tuple[int, int] = (0, 1),

@@ -38,8 +38,19 @@ from tensordict import NestedKey, TensorDict, TensorDictBase
 from torchrl.data.replay_buffers.samplers import Sampler
 from torchrl.envs.transforms import Transform
 
-OBSERVATION_KEYS = ("joint_pos", "joint_vel", "gripper", "tcp_pose", "object_state")
-IMAGE_GROUPS = ("rgb", "depth", "points")
+from kstar_rl.keys import (
+    ACTION,
+    ACTION_IS_PAD,
+    DENSE_OBSERVATION_KEYS,
+    GRIPPER_COMMAND,
+    HISTORY_IS_PAD,
+    IMAGE_MODALITIES,
+    JOINT_POS,
+    OBSERVATION,
+    TARGET_JOINT_POS,
+    TCP_POSE,
+)
+
 ACTION_SOURCES = ("command", "measured")
 COMMAND_LAG = 8  # frames (0.16 s at 50 Hz): > the keyframe rule's offset, < any command's length
 
@@ -138,7 +149,7 @@ class KeyframeWindowSampler(Sampler):
         rows, history_pad, action_pad = self.windows(storage)
         # the sampler's generator: `Sampler._rng`, which ReplayBuffer.set_rng sets (None: torch's)
         pick = torch.randint(len(rows), (batch_size,), generator=self._rng)
-        return rows[pick], {"history_is_pad": history_pad[pick], "action_is_pad": action_pad[pick]}
+        return rows[pick], {HISTORY_IS_PAD: history_pad[pick], ACTION_IS_PAD: action_pad[pick]}
 
     def _empty(self) -> None:
         self._table = self._table_key = None
@@ -188,14 +199,14 @@ class KeyframeWindow(Transform):
         self,
         history: int = 2,
         chunk: int = 2,
-        observation_keys: tuple[str, ...] = OBSERVATION_KEYS,
-        pose_key: NestedKey = "tcp_pose",
-        gripper_key: NestedKey = "gripper_command",
-        joint_key: NestedKey = "joint_pos",
-        out_action_key: NestedKey = "action",
-        out_joint_key: NestedKey = "target_joint_pos",
+        observation_keys: tuple[str, ...] = DENSE_OBSERVATION_KEYS,
+        pose_key: NestedKey = TCP_POSE,
+        gripper_key: NestedKey = GRIPPER_COMMAND,
+        joint_key: NestedKey = JOINT_POS,
+        out_action_key: NestedKey = ACTION,
+        out_joint_key: NestedKey = TARGET_JOINT_POS,
         action_source: str = "command",
-        command_key: NestedKey = "action",
+        command_key: NestedKey = ACTION,
     ):
         super().__init__(in_keys=[], out_keys=[])
         if history < 0 or chunk < 1:
@@ -238,7 +249,7 @@ class KeyframeWindow(Transform):
         observation = TensorDict({}, batch_size=tensordict.shape[:1])
         for key in self.observation_keys:
             observation.set(key, tensordict.get(key)[:, past])
-        for group in IMAGE_GROUPS:
+        for group in IMAGE_MODALITIES:
             if group in tensordict.keys():
                 observation.set(group, tensordict.get(group)[:, past])
         if self.action_source == "command":  # [B, m, 8 * arms], as sent
@@ -249,7 +260,7 @@ class KeyframeWindow(Transform):
             action = torch.cat([pose, gripper.unsqueeze(-1)], dim=-1).flatten(-2)
         out = TensorDict(
             {
-                "observation": observation,
+                OBSERVATION: observation,
                 self.out_action_key: action,
                 self.out_joint_key: tensordict.get(self.joint_key)[:, future],
             },

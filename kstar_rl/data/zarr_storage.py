@@ -50,13 +50,13 @@ from kstar_rl.data.validation import (
     committed_episode_ends,
     undecodable_chunks,
 )
-from kstar_rl.envs.cameras import MODALITIES
+from kstar_rl.keys import GRIPPER_COMMAND, IMAGE_MODALITIES, JOINT_POS, JOINT_VEL
 
 MODES = ("r", "a", "w")
 DEFAULT_CACHE_BYTES = 256 << 20
 META_CHUNK = 4096
 # the dense keys keyframe discovery reads (an episode without them needs explicit keyframes)
-KEYFRAME_KEYS = ("joint_vel", "joint_pos", "gripper_command")
+KEYFRAME_KEYS = (JOINT_VEL, JOINT_POS, GRIPPER_COMMAND)
 
 
 def as_batch(batch: TensorDict) -> TensorDict:
@@ -415,7 +415,7 @@ class ZarrStorage(Storage):
         keys = {
             path: array_statistics(array, len(self))
             for path, array in self._arrays.items()
-            if is_statistic_key(array) and path.split("/")[0] not in MODALITIES
+            if is_statistic_key(array) and path.split("/")[0] not in IMAGE_MODALITIES
         }
         if write and self.mode != "r":
             self._set_info(statistics={"frames": len(self), "keys": keys})

@@ -12,8 +12,7 @@ import mujoco
 import numpy as np
 
 from kstar_rl.envs.scene import CAMERAS
-
-MODALITIES = ("rgb", "depth", "points")
+from kstar_rl.keys import DEPTH, IMAGE_MODALITIES, POINTS, RGB
 
 
 @dataclass(frozen=True)
@@ -46,7 +45,7 @@ class CameraConfig:
 
     @property
     def modalities(self) -> tuple[str, ...]:
-        return tuple(m for m in MODALITIES if getattr(self, m))
+        return tuple(m for m in IMAGE_MODALITIES if getattr(self, m))
 
 
 class CameraRig:
@@ -81,20 +80,18 @@ class CameraRig:
         for name in self.config.names:
             renderer.update_scene(data, camera=name)
             if self.config.rgb:
-                out["rgb"][name] = renderer.render().copy()
+                out[RGB][name] = renderer.render().copy()
             if self.config.depth or self.config.points:
                 renderer.enable_depth_rendering()
                 depth = renderer.render().astype(np.float32)
                 renderer.disable_depth_rendering()
                 if self.config.depth:
-                    out["depth"][name] = depth
+                    out[DEPTH][name] = depth
                 if self.config.points:
                     cam = self._ids[name]
                     rotation = data.cam_xmat[cam].reshape(3, 3)
                     local = self._rays[name] * depth[..., None]
-                    out["points"][name] = (local @ rotation.T + data.cam_xpos[cam]).astype(
-                        np.float32
-                    )
+                    out[POINTS][name] = (local @ rotation.T + data.cam_xpos[cam]).astype(np.float32)
         return out
 
     def close(self) -> None:

@@ -33,6 +33,23 @@ from kstar_rl.envs.scene import SCENES, build_scene
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks import make_task
 from kstar_rl.geometry import as_finite_vector, as_unit_quaternion
+from kstar_rl.keys import (
+    DEPTH,
+    GRIPPER,
+    GRIPPER_COMMAND,
+    IK_FAILURE,
+    JOINT_POS,
+    JOINT_VEL,
+    KEYFRAME_ENDS,
+    OBJECT_STATE,
+    POINTS,
+    RGB,
+    SELF_COLLISION,
+    SUCCESS,
+    TABLE_COLLISION,
+    TCP_POSE,
+    TIME,
+)
 from kstar_rl.robots import make_robot
 
 ACTION_MODES = ("keyframe", "joint")
@@ -157,19 +174,19 @@ class BimanualEnv(gym.Env):
             return spaces.Box(low, high, shape, dtype=dtype)
 
         fields = {
-            "joint_pos": box((n,)),
-            "joint_vel": box((n,)),
-            "gripper": box((n_arms,), 0.0, 1.0),
-            "tcp_pose": box((n_arms, 7)),
-            "object_state": box((n_objects, 7)),
+            JOINT_POS: box((n,)),
+            JOINT_VEL: box((n,)),
+            GRIPPER: box((n_arms,), 0.0, 1.0),
+            TCP_POSE: box((n_arms, 7)),
+            OBJECT_STATE: box((n_objects, 7)),
         }
         cfg = self.camera_config
         if cfg.names:
             h, w = cfg.height, cfg.width
             shapes = {
-                "rgb": ((h, w, 3), 0, 255, np.uint8),
-                "depth": ((h, w), 0.0, np.inf, np.float32),
-                "points": ((h, w, 3), -np.inf, np.inf, np.float32),
+                RGB: ((h, w, 3), 0, 255, np.uint8),
+                DEPTH: ((h, w), 0.0, np.inf, np.float32),
+                POINTS: ((h, w, 3), -np.inf, np.inf, np.float32),
             }
             for modality in cfg.modalities:
                 shape, low, high, dtype = shapes[modality]
@@ -227,7 +244,7 @@ class BimanualEnv(gym.Env):
             return None
         if self._render_rig is None:
             self._render_rig = CameraRig(self.model, CameraConfig(("front",), 256, 256))
-        return self._render_rig.render(self.data)["rgb"]["front"]
+        return self._render_rig.render(self.data)[RGB]["front"]
 
     def close(self):
         self.cameras.close()
@@ -289,21 +306,21 @@ class BimanualEnv(gym.Env):
     def _observation(self) -> dict:
         c, f32 = self.controller, np.float32
         obs = {
-            "joint_pos": self.data.qpos[c.qpos_index].astype(f32),
-            "joint_vel": self.data.qvel[c.qvel_index].astype(f32),
-            "gripper": c.gripper_openings().astype(f32),
-            "tcp_pose": self.tcp_poses().astype(f32),
-            "object_state": self.task.object_state(self.data).astype(f32),
+            JOINT_POS: self.data.qpos[c.qpos_index].astype(f32),
+            JOINT_VEL: self.data.qvel[c.qvel_index].astype(f32),
+            GRIPPER: c.gripper_openings().astype(f32),
+            TCP_POSE: self.tcp_poses().astype(f32),
+            OBJECT_STATE: self.task.object_state(self.data).astype(f32),
         }
         obs.update(self.cameras.render(self.data))
         return obs
 
     def _info(self, report: ExecutionReport, success: bool, clipped: bool) -> dict:
         return {
-            "success": np.bool_(success),
-            "ik_failure": report.ik_failure.astype(bool),
-            "self_collision": np.bool_(report.self_collision),
-            "table_collision": np.bool_(report.table_collision),
+            SUCCESS: np.bool_(success),
+            IK_FAILURE: report.ik_failure.astype(bool),
+            SELF_COLLISION: np.bool_(report.self_collision),
+            TABLE_COLLISION: np.bool_(report.table_collision),
             "physics_steps": np.int64(report.physics_steps),
             "action_clipped": np.bool_(clipped),
         }
@@ -319,13 +336,13 @@ class BimanualEnv(gym.Env):
     def _record_frame(self) -> None:
         c = self.controller
         frame = {
-            "time": np.float64(self.data.time),
-            "joint_pos": c.joint_positions(),
-            "joint_vel": c.joint_velocities(),
-            "gripper": c.gripper_openings(),
-            "gripper_command": self._gripper_command.copy(),
-            "tcp_pose": self.tcp_poses(),
-            "object_state": self.task.object_state(self.data),
+            TIME: np.float64(self.data.time),
+            JOINT_POS: c.joint_positions(),
+            JOINT_VEL: c.joint_velocities(),
+            GRIPPER: c.gripper_openings(),
+            GRIPPER_COMMAND: self._gripper_command.copy(),
+            TCP_POSE: self.tcp_poses(),
+            OBJECT_STATE: self.task.object_state(self.data),
         }
         for modality, images in self.cameras.render(self.data).items():
             for name, image in images.items():
@@ -337,5 +354,5 @@ class BimanualEnv(gym.Env):
         if not self.trajectory:
             raise RuntimeError("nothing recorded: create the env with record=True and reset it")
         out = {k: np.stack([f[k] for f in self.trajectory]) for k in self.trajectory[0]}
-        out["keyframe_ends"] = np.array(self.keyframe_ends, dtype=np.int64)
+        out[KEYFRAME_ENDS] = np.array(self.keyframe_ends, dtype=np.int64)
         return out

@@ -20,12 +20,14 @@ import numpy as np
 import torch
 from PIL import Image
 
+from kstar_rl.keys import EPISODE_ERROR, EPISODE_SEED, SUCCESS
+
 
 class SeedSchedule(gym.Wrapper):
     """Each reset takes the next seed of ``seeds``; ``info["episode_seed"]`` reports it
     (-1 once the schedule is spent: those episodes are extra and unseeded)."""
 
-    info_entries: ClassVar[dict[str, torch.dtype]] = {"episode_seed": torch.int64}
+    info_entries: ClassVar[dict[str, torch.dtype]] = {EPISODE_SEED: torch.int64}
 
     def __init__(self, env: gym.Env, seeds: Iterable[int]):
         super().__init__(env)
@@ -35,12 +37,12 @@ class SeedSchedule(gym.Wrapper):
     def reset(self, *, seed=None, options=None):
         self._seed = next(self._seeds, -1)
         obs, info = self.env.reset(seed=self._seed if self._seed >= 0 else None, options=options)
-        info["episode_seed"] = np.int64(self._seed)
+        info[EPISODE_SEED] = np.int64(self._seed)
         return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        info["episode_seed"] = np.int64(self._seed)
+        info[EPISODE_SEED] = np.int64(self._seed)
         return obs, reward, terminated, truncated, info
 
 
@@ -51,7 +53,7 @@ class EpisodeErrors(gym.Wrapper):
     error with the episode's seed, to ``log``.
     """
 
-    info_entries: ClassVar[dict[str, torch.dtype]] = {"episode_error": torch.bool}
+    info_entries: ClassVar[dict[str, torch.dtype]] = {EPISODE_ERROR: torch.bool}
 
     def __init__(self, env: gym.Env, log: str | Path):
         super().__init__(env)
@@ -61,7 +63,7 @@ class EpisodeErrors(gym.Wrapper):
 
     def reset(self, **kwargs):
         self._obs, self._info = self.env.reset(**kwargs)
-        self._info["episode_error"] = np.bool_(False)
+        self._info[EPISODE_ERROR] = np.bool_(False)
         return self._obs, self._info
 
     def step(self, action):
@@ -69,15 +71,15 @@ class EpisodeErrors(gym.Wrapper):
             self._obs, reward, terminated, truncated, self._info = self.env.step(action)
         except Exception as error:  # one bad episode is a failure, not the end of evaluation
             record = {
-                "seed": int(self._info.get("episode_seed", -1)),
+                "seed": int(self._info.get(EPISODE_SEED, -1)),
                 "error": f"{type(error).__name__}: {error}",
                 "traceback": traceback.format_exc(limit=4),
             }
             with self._log.open("a") as f:
                 f.write(json.dumps(record) + "\n")
-            info = {**self._info, "success": np.bool_(False), "episode_error": np.bool_(True)}
+            info = {**self._info, SUCCESS: np.bool_(False), EPISODE_ERROR: np.bool_(True)}
             return self._obs, 0.0, True, False, info
-        self._info["episode_error"] = np.bool_(False)
+        self._info[EPISODE_ERROR] = np.bool_(False)
         return self._obs, reward, terminated, truncated, self._info
 
 
@@ -95,7 +97,7 @@ class FilmEpisodes(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self._seed = int(info.get("episode_seed", -1))
+        self._seed = int(info.get(EPISODE_SEED, -1))
         self._frames = [self.env.render()] if self._seed in self._wanted else []
         return obs, info
 

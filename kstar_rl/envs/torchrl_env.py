@@ -16,12 +16,13 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import GymWrapper, RenameTransform, TransformedEnv, default_info_dict_reader
 
 from kstar_rl.envs.registration import env_id
+from kstar_rl.keys import IK_FAILURE, OBSERVATION, SELF_COLLISION, SUCCESS, TABLE_COLLISION
 
 INFO_KEYS = (
-    "success",
-    "ik_failure",
-    "self_collision",
-    "table_collision",
+    SUCCESS,
+    IK_FAILURE,
+    SELF_COLLISION,
+    TABLE_COLLISION,
     "physics_steps",
     "action_clipped",
 )
@@ -74,7 +75,7 @@ def make_env(
         env,
         RenameTransform(
             in_keys=observation_keys,
-            out_keys=[("observation", key) for key in observation_keys],
+            out_keys=[(OBSERVATION, key) for key in observation_keys],
             create_copy=False,
         ),
     )

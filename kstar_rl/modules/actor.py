@@ -22,6 +22,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from kstar_rl.keys import ACTION, OBSERVATION
 from kstar_rl.modules.kstar import KStarDiffuser
 
 DETERMINISTIC_TYPES = (ExplorationType.DETERMINISTIC, ExplorationType.MODE)
@@ -49,13 +50,13 @@ class KStarActor(TensorDictModuleBase):
         self.steps, self.sampler, self.seed = steps, sampler, seed
         self.posture_in_action = posture_in_action
         self.in_keys = model.observation.nested_keys()
-        self.out_keys = ["action", "action_chunk"]
+        self.out_keys = [ACTION, "action_chunk"]
         if model.config.use_kinematics:
             self.out_keys.append("predicted_joint_pos")
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch = tensordict.batch_size
-        observation = tensordict.get("observation")
+        observation = tensordict.get(OBSERVATION)
         flat = observation.reshape(-1) if len(batch) else observation.unsqueeze(0)
         device = next(self.model.parameters()).device
         home = tensordict.device or torch.device("cpu")  # the actions go back where obs were
@@ -80,7 +81,7 @@ class KStarActor(TensorDictModuleBase):
                 else action.new_full((*batch, n_joints), float("nan"))
             )
             action = torch.cat([action, posture], dim=-1)
-        tensordict.set("action", action)
+        tensordict.set(ACTION, action)
         return tensordict
 
     @property

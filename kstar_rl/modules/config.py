@@ -17,7 +17,8 @@ import dataclasses
 from dataclasses import dataclass, field
 
 from kstar_rl.envs.scene import CAMERAS
-from kstar_rl.observation import JOINT_KEY, PolicyObservation
+from kstar_rl.keys import GRIPPER, JOINT_POS, OBJECT_STATE, TCP_POSE
+from kstar_rl.observation import PolicyObservation
 
 PAPER_CAMERAS = CAMERAS  # the paper's six views, as the scene names them
 OBSERVATION_MODES = ("low_dim", "image")
@@ -202,11 +203,11 @@ class KStarConfig:
         the grippers and TCP poses plus the configured cameras; either with the objects' poses
         only when ``object_poses`` is on, the joints whenever the graph or the kinematic module
         needs them, and the instruction's feature with language on."""
-        state = ["gripper", "tcp_pose"]
+        state = [GRIPPER, TCP_POSE]
         if self.observation_mode == "low_dim" and self.joint_state:
-            state.insert(0, JOINT_KEY)
+            state.insert(0, JOINT_POS)
         if self.object_poses:
-            state.append("object_state")
+            state.append(OBJECT_STATE)
         image = self.observation_mode == "image"
         v = self.vision
         return PolicyObservation(

@@ -5,6 +5,19 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
+from kstar_rl.keys import (
+    ACTION,
+    ACTION_IS_PAD,
+    DEPTH,
+    GRIPPER,
+    JOINT_POS,
+    OBJECT_STATE,
+    OBSERVATION,
+    POINTS,
+    RGB,
+    TARGET_JOINT_POS,
+    TCP_POSE,
+)
 from kstar_rl.robots import Kinematics, make_robot
 
 
@@ -42,25 +55,25 @@ def policy_batch(
     )
     obj[..., 3] = 1.0
     observation = {
-        "joint_pos": q_obs,
-        "gripper": torch.rand(batch, t, 2, generator=generator),
-        "tcp_pose": poses(q_obs),
-        "object_state": obj,
+        JOINT_POS: q_obs,
+        GRIPPER: torch.rand(batch, t, 2, generator=generator),
+        TCP_POSE: poses(q_obs),
+        OBJECT_STATE: obj,
     }
     if cameras:
         size = (batch, t, image_size, image_size)
-        observation["rgb"] = {
+        observation[RGB] = {
             c: torch.randint(0, 255, (*size, 3), generator=generator, dtype=torch.uint8)
             for c in cameras
         }
-        observation["depth"] = {c: torch.rand(size, generator=generator) for c in cameras}
-        observation["points"] = {c: torch.rand((*size, 3), generator=generator) for c in cameras}
+        observation[DEPTH] = {c: torch.rand(size, generator=generator) for c in cameras}
+        observation[POINTS] = {c: torch.rand((*size, 3), generator=generator) for c in cameras}
     return TensorDict(
         {
-            "observation": observation,
-            "action": action,
-            "target_joint_pos": q_target,
-            "action_is_pad": torch.zeros(batch, chunk, dtype=torch.bool),
+            OBSERVATION: observation,
+            ACTION: action,
+            TARGET_JOINT_POS: q_target,
+            ACTION_IS_PAD: torch.zeros(batch, chunk, dtype=torch.bool),
         },
         batch_size=[batch],
     )

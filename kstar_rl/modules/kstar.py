@@ -24,6 +24,20 @@ import torch
 from tensordict import TensorDictBase
 from torch import nn
 
+from kstar_rl.keys import (
+    ACTION,
+    ACTION_IS_PAD,
+    DEPTH,
+    GRIPPER,
+    JOINT_POS,
+    OBJECT_STATE,
+    OBSERVATION,
+    POINTS,
+    RGB,
+    TARGET_JOINT_POS,
+    TCP_POSE,
+    TEXT_FEATURES,
+)
 from kstar_rl.modules.action_codec import ActionCodec
 from kstar_rl.modules.config import KStarConfig
 from kstar_rl.modules.denoiser import ChunkDenoiser
@@ -34,7 +48,6 @@ from kstar_rl.modules.kinematic_head import KinematicHead
 from kstar_rl.modules.state import StateEncoder
 from kstar_rl.modules.text import TextEncoder
 from kstar_rl.modules.vision import VisionEncoder
-from kstar_rl.observation import TEXT_FEATURES_KEY
 from kstar_rl.robots import make_robot
 from kstar_rl.transforms import MinMaxNormalize, RobotGraphFeatures
 
@@ -57,10 +70,10 @@ def default_bounds(robot, n_objects: int) -> dict[str, tuple[np.ndarray, np.ndar
         return lo, hi
 
     return {
-        "joint_pos": (robot.joint_limits[:, 0], robot.joint_limits[:, 1]),
-        "gripper": (np.zeros(arms), np.ones(arms)),
-        "tcp_pose": pose(arms),
-        "object_state": pose(n_objects),
+        JOINT_POS: (robot.joint_limits[:, 0], robot.joint_limits[:, 1]),
+        GRIPPER: (np.zeros(arms), np.ones(arms)),
+        TCP_POSE: pose(arms),
+        OBJECT_STATE: pose(n_objects),
     }
 
 
@@ -73,9 +86,9 @@ def action_position_bounds(tcp_bounds, statistics: dict | None) -> tuple[torch.T
     clip those targets at sampling, which keeps samples in [-1, 1].
     """
     low, high = (torch.as_tensor(b, dtype=torch.float32)[:, :3] for b in tcp_bounds)
-    if statistics and "action" in statistics:
+    if statistics and ACTION in statistics:
         arms = low.shape[0]
-        stats = statistics["action"]
+        stats = statistics[ACTION]
         command_low, command_high = (
             torch.as_tensor(stats[n], dtype=torch.float32).reshape(arms, -1)[:, :3]
             for n in ("min", "max")
@@ -115,10 +128,10 @@ class KStarDiffuser(nn.Module):
             if statistics and key in statistics:
                 bounds[key] = (statistics[key]["min"], statistics[key]["max"])
         self.frame_shapes = {
-            "joint_pos": (robot.n_joints,),
-            "gripper": (self.arms,),
-            "tcp_pose": (self.arms, POSE_DIM),
-            "object_state": (c.n_objects, POSE_DIM),
+            JOINT_POS: (robot.n_joints,),
+            GRIPPER: (self.arms,),
+            TCP_POSE: (self.arms, POSE_DIM),
+            OBJECT_STATE: (c.n_objects, POSE_DIM),
         }
         for key, (low, _) in bounds.items():
             if tuple(np.shape(low)) != self.frame_shapes[key]:
@@ -127,7 +140,7 @@ class KStarDiffuser(nn.Module):
                     f"{robot.name} observation has {self.frame_shapes[key]}"
                 )
         self.normalizer = MinMaxNormalize(bounds, min_span=c.normalize_min_span)
-        self.codec = ActionCodec(*action_position_bounds(bounds["tcp_pose"], statistics))
+        self.codec = ActionCodec(*action_position_bounds(bounds[TCP_POSE], statistics))
 
         self.observation = c.observation
         state_keys = self.observation.state
@@ -210,8 +223,8 @@ class KStarDiffuser(nn.Module):
     def _text(self, observation: TensorDictBase) -> torch.Tensor | None:
         if not self.config.use_language:
             return None
-        if TEXT_FEATURES_KEY in observation.keys():
-            return observation.get(TEXT_FEATURES_KEY).float()
+        if TEXT_FEATURES in observation.keys():
+            return observation.get(TEXT_FEATURES).float()
         if self.instruction is None:
             raise KeyError(
                 "language is on but the batch has no ('observation', 'text_features') and no "
@@ -261,15 +274,13 @@ class KStarDiffuser(nn.Module):
                         f"observes {list(self.observation.image_keys)}"
                     )
                 newest.setdefault(modality, {})[camera] = observation.get((modality, camera))[:, -1]
-            h = torch.cat(
-                [h, self.vision(newest["rgb"], newest.get("depth"), newest.get("points"))], -1
-            )
+            h = torch.cat([h, self.vision(newest[RGB], newest.get(DEPTH), newest.get(POINTS))], -1)
         parts = [self.fusion(h, self._text(observation))]
         if self.graph_encoder is not None:
             if "graph_nodes" in observation.keys():
                 nodes = observation.get("graph_nodes")
             else:
-                nodes = self.graph_features.node_features(observation.get("joint_pos").float())
+                nodes = self.graph_features.node_features(observation.get(JOINT_POS).float())
             parts.append(self.graph_encoder(nodes))
         joints = None
         if self.kinematic_head is not None:
@@ -282,10 +293,10 @@ class KStarDiffuser(nn.Module):
         clean chunk; masked by ``action_is_pad``) and
         ``joint_mse`` (predicted vs demonstrated joints at the target keyframes)."""
         c = self.config
-        for key in ("observation", "action"):
+        for key in (OBSERVATION, ACTION):
             if key not in batch.keys():
                 raise KeyError(f"the batch has no {key!r}")
-        action = batch.get("action")
+        action = batch.get(ACTION)
         if tuple(action.shape[1:]) != (c.chunk, self.codec.env_dim):
             raise ValueError(
                 f"'action' must be [B, {c.chunk}, {self.codec.env_dim}] (chunk x env keyframe), "
@@ -293,7 +304,7 @@ class KStarDiffuser(nn.Module):
             )
         if not torch.isfinite(action).all():
             raise ValueError("'action' holds NaN or inf")
-        pad = batch.get("action_is_pad", None)
+        pad = batch.get(ACTION_IS_PAD, None)
         valid = (
             torch.ones(action.shape[:2], device=action.device)
             if pad is None
@@ -302,16 +313,16 @@ class KStarDiffuser(nn.Module):
         valid = valid.to(action.device).unsqueeze(-1)
         clean = self.codec.encode(action.float())
         noisy, noise, step = self.diffusion.add_noise(clean, generator)
-        conditioning = self.condition(batch.get("observation"))
+        conditioning = self.condition(batch.get(OBSERVATION))
         predicted = self.denoiser(noisy, step, conditioning.features)
         count = valid.sum().clamp(min=1)
         objective = self.diffusion.target(clean, noise)
         diffusion_mse = ((predicted - objective).square() * valid).sum() / (count * clean.shape[-1])
         joint_mse = torch.zeros((), device=action.device)
         if conditioning.joints is not None:
-            if "target_joint_pos" not in batch.keys():
+            if TARGET_JOINT_POS not in batch.keys():
                 raise KeyError("the kinematic module needs 'target_joint_pos' in the batch")
-            target = batch.get("target_joint_pos").float()
+            target = batch.get(TARGET_JOINT_POS).float()
             if tuple(target.shape[1:]) != (c.chunk, self.robot.n_joints):
                 raise ValueError(
                     f"'target_joint_pos' must be [B, {c.chunk}, {self.robot.n_joints}], "

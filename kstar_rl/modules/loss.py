@@ -9,6 +9,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 
+from kstar_rl.keys import ACTION, ACTION_IS_PAD, OBSERVATION, TARGET_JOINT_POS
 from kstar_rl.modules.kstar import KStarDiffuser
 
 
@@ -62,10 +63,10 @@ class KStarDiffuserLoss(LossModule):
             target_joint_pos: demonstrated joints at the target keyframes ``[B, m, J]``.
         """
 
-        observation: NestedKey = "observation"
-        action: NestedKey = "action"
-        action_is_pad: NestedKey = "action_is_pad"
-        target_joint_pos: NestedKey = "target_joint_pos"
+        observation: NestedKey = OBSERVATION
+        action: NestedKey = ACTION
+        action_is_pad: NestedKey = ACTION_IS_PAD
+        target_joint_pos: NestedKey = TARGET_JOINT_POS
 
     default_keys = _AcceptedKeys
 
@@ -92,14 +93,14 @@ class KStarDiffuserLoss(LossModule):
         keys = self.tensor_keys
         batch = TensorDict(
             {
-                "observation": tensordict.get(keys.observation),
-                "action": tensordict.get(keys.action),
+                OBSERVATION: tensordict.get(keys.observation),
+                ACTION: tensordict.get(keys.action),
             },
             batch_size=tensordict.batch_size[:1],
         )
         for name, key in (
-            ("action_is_pad", keys.action_is_pad),
-            ("target_joint_pos", keys.target_joint_pos),
+            (ACTION_IS_PAD, keys.action_is_pad),
+            (TARGET_JOINT_POS, keys.target_joint_pos),
         ):
             if key in tensordict.keys(include_nested=True):
                 batch.set(name, tensordict.get(key))

@@ -43,6 +43,7 @@ from kstar_rl.distributed import (
     replicas_agree,
 )
 from kstar_rl.evaluation import evaluate
+from kstar_rl.keys import ACTION, ACTION_IS_PAD, HISTORY_IS_PAD, OBJECT_STATE, TARGET_JOINT_POS
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
 from kstar_rl.training.settings import TrainSettings
 from kstar_rl.transforms import InstructionFeatures
@@ -82,7 +83,7 @@ def open_stores(settings: TrainSettings) -> tuple[list[ZarrStorage], str, int]:
     robots = {s.attributes["robot"] for s in stores}
     if len(robots) != 1:
         raise ValueError(f"the stores hold different robots {sorted(robots)}: train one at a time")
-    objects = {s.frame_shape("object_state")[0] for s in stores if "object_state" in s.keys}
+    objects = {s.frame_shape(OBJECT_STATE)[0] for s in stores if OBJECT_STATE in s.keys}
     return stores, robots.pop(), min(objects) if objects else 1
 
 
@@ -90,10 +91,10 @@ def batch_keys(config: KStarConfig) -> list:
     """The keys of a training batch for ``config``: what it observes, and the targets."""
     return [
         *config.observation.nested_keys(),
-        "action",
-        "target_joint_pos",
-        "action_is_pad",
-        "history_is_pad",
+        ACTION,
+        TARGET_JOINT_POS,
+        ACTION_IS_PAD,
+        HISTORY_IS_PAD,
     ]
 
 
@@ -107,9 +108,9 @@ def build_run(settings: TrainSettings) -> Run:
     config = settings.model_config(robot, n_objects)
     for storage in stores:  # before any step: a store without what the policy reads fails here
         config.observation.check_store(storage)
-        if config.object_poses and storage.frame_shape("object_state")[0] != config.n_objects:
+        if config.object_poses and storage.frame_shape(OBJECT_STATE)[0] != config.n_objects:
             raise ValueError(
-                f"{storage.store_path} has {storage.frame_shape('object_state')[0]} object "
+                f"{storage.store_path} has {storage.frame_shape(OBJECT_STATE)[0]} object "
                 f"pose(s), the policy reads {config.n_objects} (model.n_objects)"
             )
     statistics = merge_statistics(

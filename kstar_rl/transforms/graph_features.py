@@ -13,11 +13,12 @@ from tensordict import NestedKey, TensorDictBase
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
+from kstar_rl.keys import JOINT_POS, OBSERVATION
 from kstar_rl.robots import Kinematics, RobotGraph
 from kstar_rl.robots.description import BimanualRobot
 
-JOINTS_KEY = ("observation", "joint_pos")
-GRAPH_NODES_KEY = ("observation", "graph_nodes")
+JOINTS_KEY = (OBSERVATION, JOINT_POS)
+GRAPH_NODES_KEY = (OBSERVATION, "graph_nodes")
 
 
 class RobotGraphFeatures(Transform):

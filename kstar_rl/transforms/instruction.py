@@ -14,9 +14,9 @@ from tensordict import NestedKey, TensorDictBase
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
-from kstar_rl.observation import TEXT_FEATURES_KEY
+from kstar_rl import keys
 
-TEXT_FEATURES = ("observation", TEXT_FEATURES_KEY)
+TEXT_FEATURES = (keys.OBSERVATION, keys.TEXT_FEATURES)  # its nested key
 
 
 class InstructionFeatures(Transform):

@@ -16,6 +16,8 @@ import torch
 from tensordict import NestedKey
 from torchrl.envs.transforms import Transform
 
+from kstar_rl.keys import OBSERVATION
+
 RANGE_EPS = 1e-6
 
 
@@ -66,7 +68,7 @@ class MinMaxNormalize(Transform):
         cls,
         statistics: Mapping[str, Mapping[str, torch.Tensor]],
         keys: Sequence[str],
-        prefix: NestedKey | None = "observation",
+        prefix: NestedKey | None = OBSERVATION,
         inverse_keys: Sequence[str] = (),
         min_span: float = 0.0,
     ) -> MinMaxNormalize:

@@ -15,6 +15,7 @@ import numpy as np
 
 from kstar_rl.envs.env import BimanualEnv
 from kstar_rl.geometry import matrix_to_quaternion
+from kstar_rl.keys import SUCCESS
 
 OPEN, CLOSED = 1.0, 0.0
 EXPERT_SEED_OFFSET = 7919  # the expert's variation is drawn apart from the env's placement
@@ -82,7 +83,7 @@ def rollout(env: BimanualEnv, expert: Expert, seed: int) -> Episode:
         observation, _, terminated, truncated, info = env.step(action)
         actions.append(action)
         infos.append(info)
-        success = bool(info["success"])
+        success = bool(info[SUCCESS])
         if terminated or truncated:
             break
     return Episode(

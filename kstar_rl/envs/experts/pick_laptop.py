@@ -16,6 +16,7 @@ from kstar_rl.envs.experts.base import CLOSED, OPEN, Expert, keyframe
 from kstar_rl.envs.task import TaskFrame, yaw_of
 from kstar_rl.envs.tasks.pick_laptop import BASE_HALF, HOLDER_HALF, LID_HALF
 from kstar_rl.geometry import frame_from_axes
+from kstar_rl.keys import OBJECT_STATE
 
 DOWN = np.array([0.0, 0.0, -1.0])
 UP = np.array([0.0, 0.0, 1.0])
@@ -53,7 +54,7 @@ class PickLaptopExpert(Expert):
     def act(self, observation):
         if self._phase == "grasp":
             return super().act(observation)
-        laptop, holder = observation["object_state"][0], observation["object_state"][2]
+        laptop, holder = observation[OBJECT_STATE][0], observation[OBJECT_STATE][2]
         frame = self.env.task.frame
         side = frame.direction([0, 1, 0])
         overhang = (laptop[:3] - holder[:3]) @ side + BASE_HALF[1] - HOLDER_HALF[1]
@@ -88,7 +89,7 @@ class PickLaptopExpert(Expert):
 
     def _grasp(self, observation) -> list[np.ndarray]:
         rng = self._rng
-        laptop = observation["object_state"][0]
+        laptop = observation[OBJECT_STATE][0]
         frame = TaskFrame(np.asarray(laptop[:3], float), yaw_of(laptop[3:]))
         corner = [
             -BASE_HALF[0] + rng.uniform(*self.grasp_depth),

@@ -7,6 +7,7 @@ import numpy as np
 from kstar_rl.envs.cameras import CameraConfig, CameraRig
 from kstar_rl.envs.env import BimanualEnv
 from kstar_rl.envs.experts import make_expert, rollout
+from kstar_rl.keys import RGB
 
 VIEWS = ("front", "overhead")
 
@@ -20,9 +21,9 @@ def episode_picture(
     rig = CameraRig(env.model, CameraConfig(tuple(views), height, width))
     try:
         env.reset(seed=seed)
-        start = np.concatenate([rig.render(env.data)["rgb"][v] for v in views], axis=1)
+        start = np.concatenate([rig.render(env.data)[RGB][v] for v in views], axis=1)
         episode = rollout(env, make_expert(env), seed)
-        end = np.concatenate([rig.render(env.data)["rgb"][v] for v in views], axis=1)
+        end = np.concatenate([rig.render(env.data)[RGB][v] for v in views], axis=1)
     finally:
         rig.close()
         env.close()

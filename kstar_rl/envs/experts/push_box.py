@@ -25,6 +25,7 @@ from kstar_rl.envs.experts.base import CLOSED, Expert, keyframe
 from kstar_rl.envs.task import TaskFrame, yaw_of
 from kstar_rl.envs.tasks.push_box import BOX_HALF, SUCCESS_PATCH_HALF, TARGET_CENTRE
 from kstar_rl.geometry import frame_from_axes
+from kstar_rl.keys import OBJECT_STATE, TCP_POSE
 
 FINGER_HALF_THICKNESS = 0.012  # closed fingers' side face from the TCP along the push
 CLEARANCE = 0.05  # hands start this far behind the face
@@ -63,7 +64,7 @@ class PushBoxExpert(Expert):
     def act(self, observation):
         task = self.env.task
         table = task.table_height
-        box = observation["object_state"][0]
+        box = observation[OBJECT_STATE][0]
         box_frame = TaskFrame(np.asarray(box[:3], float), yaw_of(box[3:]))
         push = task.frame.direction([0, 1, 0])
         # the two contact points on the -y face, and how far along the push each one is
@@ -73,7 +74,7 @@ class PushBoxExpert(Expert):
         progress = (box_frame.position - task.frame.position) @ push
         if self._phase in ("swing_out", "left_in", "right_in"):
             approach = self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + APPROACH_HEIGHT)
-            return self._transit(approach, observation["tcp_pose"])
+            return self._transit(approach, observation[TCP_POSE])
         if self._phase == "lower":
             self._phase = "push"
             return self._hands(contacts, [-CLEARANCE, -CLEARANCE], table + self._height)

@@ -26,6 +26,7 @@ from kstar_rl.envs.tasks.sweep_dustpan import (
     handle_end,
 )
 from kstar_rl.geometry import frame_from_axes, pose_matrix
+from kstar_rl.keys import OBJECT_STATE, TCP_POSE
 
 DOWN = np.array([0.0, 0.0, -1.0])
 GRASP_DEPTH = 0.025  # TCP this far down the handle from its end
@@ -73,8 +74,8 @@ class SweepDustpanExpert(Expert):
             return super().act(observation)
         if self._strokes is None:
             self._strokes = self._head_path()
-            broom = observation["object_state"][0]
-            hand = observation["tcp_pose"][0]
+            broom = observation[OBJECT_STATE][0]
+            hand = observation[TCP_POSE][0]
             self._hand_in_broom = np.linalg.inv(pose_matrix(broom[:3], broom[3:])) @ pose_matrix(
                 hand[:3], hand[3:]
             )

@@ -1,0 +1,47 @@
+"""Every observation, action, target and info key, defined once.
+
+The env writes these keys, the store records them, the replay buffer's windows and transforms
+read them, the model and its loss consume them, and evaluation tallies the info keys: all of
+them import the names from here, so a key is renamed in one place. Observations sit under
+`OBSERVATION` in a TensorDict; images under ``(OBSERVATION, modality, camera)``.
+"""
+
+from __future__ import annotations
+
+OBSERVATION = "observation"
+ACTION = "action"  # the keyframe action: per arm TCP position, quaternion, gripper opening
+
+# low-dimensional observations (and dense store arrays)
+JOINT_POS = "joint_pos"
+JOINT_VEL = "joint_vel"
+GRIPPER = "gripper"
+TCP_POSE = "tcp_pose"
+OBJECT_STATE = "object_state"
+GRIPPER_COMMAND = "gripper_command"
+TIME = "time"
+KEYFRAME_ENDS = "keyframe_ends"  # a dense trajectory's keyframe boundaries (and the store's)
+
+# image modalities: (modality, camera) keys
+RGB = "rgb"
+DEPTH = "depth"
+POINTS = "points"
+IMAGE_MODALITIES = (RGB, DEPTH, POINTS)
+
+TEXT_FEATURES = "text_features"  # the instruction's feature
+
+# training windows
+HISTORY_IS_PAD = "history_is_pad"
+ACTION_IS_PAD = "action_is_pad"
+TARGET_JOINT_POS = "target_joint_pos"  # the joint angles at the target keyframes
+
+# the env's info entries per step
+SUCCESS = "success"
+IK_FAILURE = "ik_failure"
+SELF_COLLISION = "self_collision"
+TABLE_COLLISION = "table_collision"
+EPISODE_SEED = "episode_seed"
+EPISODE_ERROR = "episode_error"
+
+# the policy's low-dimensional state keys; the dense keys a store records every frame
+LOW_DIM_KEYS = (JOINT_POS, GRIPPER, TCP_POSE, OBJECT_STATE)
+DENSE_OBSERVATION_KEYS = (JOINT_POS, JOINT_VEL, GRIPPER, TCP_POSE, OBJECT_STATE)
