@@ -143,12 +143,12 @@ class KeyframeController:
         duration = float(np.clip(duration, cfg.min_motion_time, cfg.max_motion_time))
         phases = [
             ("arm", duration),
-            ("gripper", cfg.gripper_time),
+            ("fingers", cfg.gripper_time),
             ("settle", cfg.settle_time),
         ]
         dt = self.model.opt.timestep
         for phase, length in phases:
-            if phase == "gripper":
+            if phase == "fingers":
                 self.set_grippers(openings)
             control_steps = max(1, round(length / (dt * self.substeps)))
             if phase == "arm":

@@ -34,6 +34,7 @@ from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks import make_task
 from kstar_rl.geometry import as_finite_vector, as_unit_quaternion
 from kstar_rl.keys import (
+    ACTION,
     DEPTH,
     GRIPPER,
     GRIPPER_COMMAND,
@@ -255,7 +256,7 @@ class BimanualEnv(gym.Env):
     def parse_keyframe(self, action) -> tuple[dict, np.ndarray, bool]:
         """Validate a keyframe action -> (arm -> (position, quaternion), openings, clipped)."""
         n_arms = len(self.robot.arm_names)
-        a = as_finite_vector(action, KEYFRAME_ARM_DIM * n_arms, "action")
+        a = as_finite_vector(action, KEYFRAME_ARM_DIM * n_arms, ACTION)
         lo, hi = self.robot.workspace
         targets, openings, clipped = {}, np.zeros(n_arms), False
         for k, arm in enumerate(self.robot.arm_names):
@@ -268,7 +269,7 @@ class BimanualEnv(gym.Env):
         return targets, openings, clipped
 
     def parse_joint_action(self, action) -> tuple[np.ndarray, np.ndarray, bool]:
-        a = as_finite_vector(action, self.action_space.shape[0], "action")
+        a = as_finite_vector(action, self.action_space.shape[0], ACTION)
         clipped_action = np.minimum(np.maximum(a, self._action_low), self._action_high)
         clipped = not np.array_equal(clipped_action, a)
         n = self.robot.n_joints
