@@ -369,7 +369,7 @@ def evaluate(
     if collector not in COLLECTORS:
         raise ValueError(f"collector must be one of {COLLECTORS}, got {collector!r}")
     if sampler is not None and sampler not in SAMPLERS:
-        raise ValueError(f"sampler must be one of {SAMPLERS} or None, got {sampler!r}")
+        raise ValueError(f"sampler must be one of {sorted(SAMPLERS)} or None, got {sampler!r}")
     task_options = dict(task_options or {})
     check_task_options(task, task_options)  # a bad option fails here, not in a worker
     if device is not None:

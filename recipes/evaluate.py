@@ -40,7 +40,7 @@ SETTINGS = {
     "episodes": COUNT,
     "first_seed": SEED,
     "steps": Setting(int, minimum=1, nullable=True),
-    "sampler": Setting(str, choices=SAMPLERS, nullable=True),
+    "sampler": Setting(str, choices=sorted(SAMPLERS), nullable=True),
     "ik_posture": FLAG,
     "video_episodes": Setting(int, minimum=0),
     "ema": FLAG,

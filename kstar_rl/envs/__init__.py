@@ -7,7 +7,7 @@ from kstar_rl.envs.cameras import CameraConfig
 from kstar_rl.envs.controller import ControllerConfig, KeyframeController
 from kstar_rl.envs.env import BimanualEnv
 from kstar_rl.envs.ik_posture import IKPostureInAction
-from kstar_rl.envs.registration import env_id, register_all
+from kstar_rl.envs.registration import env_id, register_all, register_scene, register_task
 from kstar_rl.envs.task import Task, TaskFrame
 from kstar_rl.envs.tasks import TASKS, make_task
 from kstar_rl.envs.torchrl_env import make_env
@@ -27,4 +27,6 @@ __all__ = [
     "make_env",
     "make_task",
     "register_all",
+    "register_scene",
+    "register_task",
 ]

@@ -18,12 +18,15 @@ from dataclasses import dataclass, field
 
 from kstar_rl.envs.scene import CAMERAS
 from kstar_rl.keys import GRIPPER, JOINT_POS, OBJECT_STATE, TCP_POSE
+from kstar_rl.modules.diffusion import SCHEDULERS
+from kstar_rl.modules.graph_encoder import CONVOLUTIONS
 from kstar_rl.observation import PolicyObservation
 
 PAPER_CAMERAS = CAMERAS  # the paper's six views, as the scene names them
 OBSERVATION_MODES = ("low_dim", "image")
-GRAPH_ENCODERS = ("gcn", "gat", "sage")
-SAMPLERS = ("ddpm", "ddim")
+# the registries themselves (live: `register_graph_convolution` adds to CONVOLUTIONS)
+GRAPH_ENCODERS = CONVOLUTIONS.keys()
+SAMPLERS = SCHEDULERS.keys()
 PREDICTION_TYPES = ("epsilon", "sample")
 
 
@@ -119,7 +122,9 @@ class KStarConfig:
         ]
         for ok, name, allowed in checks:
             if not ok:
-                raise ValueError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
+                raise ValueError(
+                    f"{name} must be one of {sorted(allowed)}, got {getattr(self, name)!r}"
+                )
         if self.history < 0 or self.chunk < 1:
             raise ValueError(
                 f"history must be >= 0 and chunk >= 1, got {self.history}, {self.chunk}"

@@ -10,6 +10,7 @@ concatenated.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -17,11 +18,24 @@ from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
 
 from kstar_rl.robots import RobotGraph
 
-CONVOLUTIONS = {
+# name -> factory(in_features, out_features) of a dense graph convolution, called as
+# conv(x [B, N, F], adjacency [N, N]) (torch_geometric's Dense*Conv signature)
+CONVOLUTIONS: dict[str, Callable[[int, int], nn.Module]] = {
     "gcn": lambda a, b: DenseGCNConv(a, b),
     "gat": lambda a, b: DenseGATConv(a, b, heads=1),
     "sage": lambda a, b: DenseSAGEConv(a, b),
 }
+
+
+def register_graph_convolution(name: str, factory: Callable[[int, int], nn.Module]) -> None:
+    """Make ``KStarConfig(graph_encoder=name)`` build its layers with ``factory(in, out)``."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"a graph convolution's name must be an identifier, got {name!r}")
+    if name in CONVOLUTIONS:
+        raise ValueError(f"graph convolution {name!r} is already registered")
+    if not callable(factory):
+        raise TypeError(f"factory must be callable (in_features, out_features), got {factory!r}")
+    CONVOLUTIONS[name] = factory
 
 
 class GraphEncoder(nn.Module):

@@ -2,7 +2,7 @@
 
 from kstar_rl.envs.experts.aloha_handover_item_easy import AlohaHandoverItemExpert
 from kstar_rl.envs.experts.aloha_lift_plate import AlohaLiftPlateExpert
-from kstar_rl.envs.experts.base import Episode, Expert, keyframe, rollout
+from kstar_rl.envs.experts.base import CLOSED, OPEN, Episode, Expert, keyframe, rollout
 from kstar_rl.envs.experts.handover_item_easy import HandoverItemExpert
 from kstar_rl.envs.experts.lift_ball import LiftBallExpert
 from kstar_rl.envs.experts.pick_laptop import PickLaptopExpert
@@ -31,4 +31,4 @@ def make_expert(env) -> Expert:
         raise ValueError(f"no expert for task {env.task.name!r}; have {sorted(EXPERTS)}") from None
 
 
-__all__ = ["EXPERTS", "Episode", "Expert", "keyframe", "make_expert", "rollout"]
+__all__ = ["CLOSED", "EXPERTS", "OPEN", "Episode", "Expert", "keyframe", "make_expert", "rollout"]
