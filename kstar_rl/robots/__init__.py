@@ -6,7 +6,7 @@ from kstar_rl.robots.description import Arm, BimanualRobot
 from kstar_rl.robots.graph import RobotGraph
 from kstar_rl.robots.ik import BimanualIK, IKConfig, IKResult
 from kstar_rl.robots.kinematics import FKResult, Kinematics
-from kstar_rl.robots.registry import ROBOTS, make_robot
+from kstar_rl.robots.registry import ROBOTS, make_robot, register_robot
 
 __all__ = [
     "ARMS",
@@ -22,4 +22,5 @@ __all__ = [
     "MissingRobotAssetsError",
     "RobotGraph",
     "make_robot",
+    "register_robot",
 ]

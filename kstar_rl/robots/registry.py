@@ -1,4 +1,4 @@
-"""Robots by name: ``make_robot("panda")``, ``make_robot("aloha")``."""
+"""Robots by name: ``make_robot("panda")``, ``make_robot("aloha")``; `register_robot` adds one."""
 
 from __future__ import annotations
 
@@ -20,3 +20,15 @@ def make_robot(name: str) -> BimanualRobot:
     except KeyError:
         raise ValueError(f"unknown robot {name!r}; expected one of {sorted(ROBOTS)}") from None
     return factory()
+
+
+def register_robot(name: str, factory: Callable[[], BimanualRobot]) -> None:
+    """Make ``make_robot(name)`` build ``factory()`` (once per process). Its tasks also need
+    a scene: `kstar_rl.envs.register_scene`."""
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"a robot's name must be an identifier, got {name!r}")
+    if name in ROBOTS:
+        raise ValueError(f"robot {name!r} is already registered")
+    if not callable(factory):
+        raise TypeError(f"factory must be callable with no arguments, got {factory!r}")
+    ROBOTS[name] = factory
