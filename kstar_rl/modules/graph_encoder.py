@@ -16,6 +16,7 @@ import torch
 from torch import nn
 from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
 
+from kstar_rl.registries import add_factory
 from kstar_rl.robots import RobotGraph
 
 # name -> factory(in_features, out_features) of a dense graph convolution, called as
@@ -29,13 +30,7 @@ CONVOLUTIONS: dict[str, Callable[[int, int], nn.Module]] = {
 
 def register_graph_convolution(name: str, factory: Callable[[int, int], nn.Module]) -> None:
     """Make ``KStarConfig(graph_encoder=name)`` build its layers with ``factory(in, out)``."""
-    if not isinstance(name, str) or not name.isidentifier():
-        raise ValueError(f"a graph convolution's name must be an identifier, got {name!r}")
-    if name in CONVOLUTIONS:
-        raise ValueError(f"graph convolution {name!r} is already registered")
-    if not callable(factory):
-        raise TypeError(f"factory must be callable (in_features, out_features), got {factory!r}")
-    CONVOLUTIONS[name] = factory
+    add_factory(CONVOLUTIONS, "graph convolution", name, factory, "(in_features, out_features)")
 
 
 class GraphEncoder(nn.Module):

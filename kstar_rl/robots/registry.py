@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from functools import cache
 
+from kstar_rl.registries import add_factory
 from kstar_rl.robots.aloha import make_aloha
 from kstar_rl.robots.description import BimanualRobot
 from kstar_rl.robots.panda import make_panda
@@ -25,10 +26,4 @@ def make_robot(name: str) -> BimanualRobot:
 def register_robot(name: str, factory: Callable[[], BimanualRobot]) -> None:
     """Make ``make_robot(name)`` build ``factory()`` (once per process). Its tasks also need
     a scene: `kstar_rl.envs.register_scene`."""
-    if not isinstance(name, str) or not name.isidentifier():
-        raise ValueError(f"a robot's name must be an identifier, got {name!r}")
-    if name in ROBOTS:
-        raise ValueError(f"robot {name!r} is already registered")
-    if not callable(factory):
-        raise TypeError(f"factory must be callable with no arguments, got {factory!r}")
-    ROBOTS[name] = factory
+    add_factory(ROBOTS, "robot", name, factory, "with no arguments")
