@@ -7,7 +7,13 @@ import pytest
 import torch
 from synthetic_data import ATTRIBUTES, synthetic_episode
 
-from kstar_rl.data import KeyframeWindow, KeyframeWindowSampler, ZarrStorage, keyframe_replay_buffer
+from kstar_rl.data import (
+    KeyframeRule,
+    KeyframeWindow,
+    KeyframeWindowSampler,
+    ZarrStorage,
+    keyframe_replay_buffer,
+)
 
 
 @pytest.fixture
@@ -145,6 +151,12 @@ def test_window_table_follows_writes_and_the_buffer_generator(store_path):
     storage.append_episode(synthetic_episode(rng, 10), keyframes=[4, 9])
     assert storage.revision > revision
     assert len(sampler.windows(storage)[0]) == before + 2
+    # a keyframe rewrite keeps the length: only the revision tells the cache
+    stale = sampler.windows(storage)[0]
+    storage.rewrite_keyframes(KeyframeRule(velocity_threshold=10.0, rest_threshold=5.0))
+    fresh = KeyframeWindowSampler(1, 1, command_lag=None).windows(storage)[0]
+    assert len(fresh) != len(stale)
+    torch.testing.assert_close(sampler.windows(storage)[0], fresh)
 
     buffer = keyframe_replay_buffer(
         storage, batch_size=64, history=1, chunk=1, observation_keys=("tcp_pose",)
