@@ -81,3 +81,25 @@ def test_the_experts_lift_is_held(env, seed):
     episode = rollout(env, make_expert(env), seed=seed)
     assert episode.success
     assert env.task.held(env.data) and env.task.lifted(env.data)
+
+
+def test_one_finger_under_a_raised_corner_is_not_a_hold(env, monkeypatch):
+    """With the old level approach (seed 2) the lower finger bumps the corner up while sliding
+    under it: lifted, one finger touching, and no success."""
+    import kstar_rl.envs.experts.pick_laptop as expert_module
+    from kstar_rl.envs.task import touching
+
+    monkeypatch.setattr(expert_module, "APPROACH_RISE", 0.0)
+    task, states = env.task, []
+    check = task.success
+
+    def spy(model, data):
+        fingers = [sum(touching(data, task._laptop, f) for f in hand) for hand in task._fingers]
+        states.append((task.lifted(data), max(fingers), check(model, data)))
+        return states[-1][2]
+
+    monkeypatch.setattr(task, "success", spy)
+    rollout(env, make_expert(env), seed=2)
+    bumps = [s for s in states if s[0] and s[1] == 1]
+    assert bumps, "the level approach no longer bumps the corner on seed 2"
+    assert not any(success for *_, success in bumps)
