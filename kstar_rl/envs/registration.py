@@ -68,8 +68,7 @@ def register_task(
     TASKS[name] = task
     if expert is not None:
         EXPERTS[name] = expert
-    if env_id(name) not in gym.registry or replace:
-        gym.register(id=env_id(name), entry_point=ENTRY_POINT, kwargs={"task": name})
+    _register_env_id(name, replace)
 
 
 def register_scene(robot: str, scene: SceneConfig, *, replace: bool = False) -> None:
@@ -86,5 +85,9 @@ def register_all() -> None:
     """Give every registered task its gymnasium id (idempotent); called on import of
     ``kstar_rl.envs``."""
     for name in TASKS:
-        if env_id(name) not in gym.registry:
-            gym.register(id=env_id(name), entry_point=ENTRY_POINT, kwargs={"task": name})
+        _register_env_id(name)
+
+
+def _register_env_id(name: str, replace: bool = False) -> None:
+    if env_id(name) not in gym.registry or replace:
+        gym.register(id=env_id(name), entry_point=ENTRY_POINT, kwargs={"task": name})
