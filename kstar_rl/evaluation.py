@@ -364,20 +364,10 @@ def evaluate(
     (`KStarActor`), so the actions, and the result, do not depend on the worker count (up to
     float rounding in batched layers).
     """
-    if episodes < 1 or workers < 1:
-        raise ValueError(f"episodes and workers must be >= 1, got {episodes}, {workers}")
-    if collector not in COLLECTORS:
-        raise ValueError(f"collector must be one of {COLLECTORS}, got {collector!r}")
-    if sampler is not None and sampler not in SAMPLERS:
-        raise ValueError(f"sampler must be one of {sorted(SAMPLERS)} or None, got {sampler!r}")
+    _check_arguments(task, episodes, workers, collector, sampler, task_options)
     task_options = dict(task_options or {})
-    check_task_options(task, task_options)  # a bad option fails here, not in a worker
     if device is not None:
         model = model.to(resolve_device(device))
-    observation = model.config.observation
-    features = None
-    if observation.instruction:
-        features = model.instruction_feature(make_task(task).instruction).detach().cpu()
     started = time.perf_counter()
     workers = min(workers, episodes)
     wanted = list(range(first_seed, first_seed + episodes))
@@ -386,36 +376,14 @@ def evaluate(
     scratch.mkdir(parents=True, exist_ok=True)
     log = scratch / f"{task}_errors.jsonl"
     log.unlink(missing_ok=True)
-    env_fns = [
-        partial(
-            _worker_env,
-            task,
-            model.config.history,
-            wanted[w::workers],
-            [s for s in filmed if s in wanted[w::workers]],
-            str(scratch),
-            str(log),
-            task_options,
-            ik_posture,
-            observation,
-            features,
-        )
-        for w in range(workers)
-    ]
+    env_fns = _worker_env_fns(
+        model, task, wanted, filmed, workers, scratch, log, task_options, ik_posture
+    )
     policy = KStarActor(model.eval(), steps=steps, sampler=sampler, posture_in_action=ik_posture)
-    actor = FailSafeActor(policy, log)
     ledger = _EpisodeLedger(set(wanted))
-    runner = make_collector(actor, env_fns, collector)
-    try:
-        with torch.inference_mode():
-            for batch in runner:
-                ledger.add(batch)
-                if progress:
-                    progress(len(ledger.done), episodes)
-                if ledger.finished:
-                    break
-    finally:
-        runner.shutdown()
+    _collect_until_done(
+        make_collector(FailSafeActor(policy, log), env_fns, collector), ledger, progress
+    )
     errors = _read_errors(log)
     if out_dir is None:  # the scratch folder only carried the workers' error log
         shutil.rmtree(scratch, ignore_errors=True)
@@ -431,6 +399,76 @@ def evaluate(
         report.video = ", ".join(str(v) for v in videos if v.exists()) or None
         report.write_json(scratch / f"{task}_evaluation.json")
     return report
+
+
+def _check_arguments(
+    task: str,
+    episodes: int,
+    workers: int,
+    collector: str,
+    sampler: str | None,
+    task_options: dict | None,
+) -> None:
+    """Refuse bad settings in the calling process, before any worker starts."""
+    if episodes < 1 or workers < 1:
+        raise ValueError(f"episodes and workers must be >= 1, got {episodes}, {workers}")
+    if collector not in COLLECTORS:
+        raise ValueError(f"collector must be one of {COLLECTORS}, got {collector!r}")
+    if sampler is not None and sampler not in SAMPLERS:
+        raise ValueError(f"sampler must be one of {sorted(SAMPLERS)} or None, got {sampler!r}")
+    check_task_options(task, dict(task_options or {}))  # a bad option fails here, not in a worker
+
+
+def _worker_env_fns(
+    model: KStarDiffuser,
+    task: str,
+    wanted: list[int],
+    filmed: list[int],
+    workers: int,
+    scratch: Path,
+    log: Path,
+    task_options: dict,
+    ik_posture: bool,
+) -> list:
+    """One picklable env factory per worker; worker ``w`` takes every ``workers``-th seed from
+    the ``w``-th, and renders what the model observes (with its instruction's feature)."""
+    observation = model.config.observation
+    features = None
+    if observation.instruction:
+        features = model.instruction_feature(make_task(task).instruction).detach().cpu()
+    fns = []
+    for w in range(workers):
+        seeds = wanted[w::workers]
+        fns.append(
+            partial(
+                _worker_env,
+                task,
+                model.config.history,
+                seeds,
+                [s for s in filmed if s in seeds],
+                str(scratch),
+                str(log),
+                task_options,
+                ik_posture,
+                observation,
+                features,
+            )
+        )
+    return fns
+
+
+def _collect_until_done(runner, ledger: _EpisodeLedger, progress) -> None:
+    """Feed the collector's batches to the ledger until every wanted seed has finished."""
+    try:
+        with torch.inference_mode():
+            for batch in runner:
+                ledger.add(batch)
+                if progress:
+                    progress(len(ledger.done), len(ledger.wanted))
+                if ledger.finished:
+                    break
+    finally:
+        runner.shutdown()
 
 
 def _read_errors(log: Path) -> dict[int, str]:

@@ -13,7 +13,7 @@ with `kstar_rl.training.train` (periodic evaluation on, for the success-vs-step 
 evaluated on ``episodes`` seeded episodes. Finished cells are kept: a rerun resumes where it
 stopped, and a rerun with more ``episodes`` evaluates finished cells again without retraining.
 Writes ``<out>/results_<suite>.json``, ``<out>/results_<suite>.md`` (our table beside the
-paper's numbers, method.md §6, KStar's mean gap over DP-EE with a bootstrap interval, and one
+paper's numbers, docs/method.md §6, KStar's mean gap over DP-EE with a bootstrap interval, and one
 row per cell) and PNG plots, named after the suite, so that suites run one after another into
 one out_dir (they share cells: `finished_twin`) keep each other's tables.
 
@@ -47,7 +47,7 @@ from kstar_rl.evaluation import evaluate, mean_gap_interval
 from kstar_rl.recipe_settings import COUNT, FLAG, Setting, check_settings
 from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
 
-# method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
+# docs/method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
 # the ablations, per task for the main table)
 PAPER_MAIN = {
     "kstar": {
@@ -138,11 +138,16 @@ def cell_folder(out: Path, suite: str, variant: str, task: str, seed: int) -> Pa
     return out / suite / variant.replace(" ", "_").replace(",", "") / task / f"seed{seed}"
 
 
+def split_demos(cfg: DictConfig, overrides: dict) -> tuple[int, dict]:
+    """A variant's demonstration count (the data suite's axis) and its model overrides."""
+    overrides = dict(overrides)
+    return int(overrides.pop("demos", cfg.demos)), overrides
+
+
 def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tuple:
     """What decides a cell's training and evaluation: overrides equal to the preset's values
     drop out, so that history 2 and the components' "full" are the main KStar run."""
-    overrides = dict(overrides)
-    demos = int(overrides.pop("demos", cfg.demos))
+    demos, overrides = split_demos(cfg, overrides)
     preset = PRESETS[cfg.preset].model()
     changed = {k: v for k, v in overrides.items() if getattr(preset, k) != v}
     return task, seed, demos, tuple(sorted(changed.items()))
@@ -183,35 +188,11 @@ def run_cell(
     deterministic. A finished cell evaluated on fewer than ``episodes`` is evaluated again
     (`reevaluate`), not retrained."""
     folder = cell_folder(out, suite, variant, task, seed)
-    result_file = folder / "result.json"
-    if result_file.exists():
-        result = json.loads(result_file.read_text())
-        check_trained_alike(cfg, result, result_file)
-        if result["episodes"] >= cfg.episodes:
-            return result
-        if not result.get("same_run_as"):
-            return reevaluate(cfg, folder, result)
-    twin = finished_twin(cfg, run_identity(cfg, task, overrides, seed), out)
-    if twin is not None:
-        origin = json.loads(twin.read_text()).get("same_run_as") or str(
-            twin.parent.relative_to(out)
-        )
-        trained = out / origin  # the cell that trained: its result is never behind a copy's
-        result = json.loads((trained / "result.json").read_text())
-        check_trained_alike(cfg, result, trained / "result.json")
-        if result["episodes"] < cfg.episodes:
-            result = reevaluate(cfg, trained, result)
-        result.update(suite=suite, variant=variant, same_run_as=origin)
-        folder.mkdir(parents=True, exist_ok=True)
-        result_file.write_text(json.dumps(result, indent=1))
+    result = reused_result(cfg, suite, variant, task, overrides, seed, out, folder)
+    if result is not None:
         return result
-    overrides = dict(overrides)
-    demos = int(overrides.pop("demos", cfg.demos))
-    suffix = "" if cfg.preset == "cpu" else f"_{cfg.preset}"
-    store = Path(cfg.data_dir) / f"{task}_{demos}{suffix}.zarr"
-    store.parent.mkdir(parents=True, exist_ok=True)
-    observation = PRESETS[cfg.preset].model().observation  # record what the policies observe
-    collect(str(store), CollectionConfig.for_policy(task, demos, observation, workers=cfg.workers))
+    demos, overrides = split_demos(cfg, overrides)
+    store = demonstrations(cfg, task, demos)
     settings = TrainSettings(
         store=str(store),
         preset=cfg.preset,
@@ -225,7 +206,7 @@ def run_cell(
         eval_every=cfg.eval_every,
         eval_episodes=cfg.eval_episodes,
         anchor_last=cfg.anchor_last,
-        model=dict(overrides),
+        model=overrides,
     )
     trained = train(settings)
     result = {
@@ -237,8 +218,54 @@ def run_cell(
         **{key: cfg[key] for key in TRAINING_KEYS},
         "evaluations": trained["evaluations"],
     }
+    (folder / "result.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def reused_result(
+    cfg: DictConfig,
+    suite: str,
+    variant: str,
+    task: str,
+    overrides: dict,
+    seed: int,
+    out: Path,
+    folder: Path,
+) -> dict | None:
+    """The cell's own finished result, or its deterministic twin's copied under its name; a
+    result on fewer than ``episodes`` is evaluated again; None when the cell must train."""
+    result_file = folder / "result.json"
+    if result_file.exists():
+        result = json.loads(result_file.read_text())
+        check_trained_alike(cfg, result, result_file)
+        if result["episodes"] >= cfg.episodes:
+            return result
+        if not result.get("same_run_as"):
+            return reevaluate(cfg, folder, result)
+    twin = finished_twin(cfg, run_identity(cfg, task, overrides, seed), out)
+    if twin is None:
+        return None
+    origin = json.loads(twin.read_text()).get("same_run_as") or str(twin.parent.relative_to(out))
+    trained = out / origin  # the cell that trained: its result is never behind a copy's
+    result = json.loads((trained / "result.json").read_text())
+    check_trained_alike(cfg, result, trained / "result.json")
+    if result["episodes"] < cfg.episodes:
+        result = reevaluate(cfg, trained, result)
+    result.update(suite=suite, variant=variant, same_run_as=origin)
+    folder.mkdir(parents=True, exist_ok=True)
     result_file.write_text(json.dumps(result, indent=1))
     return result
+
+
+def demonstrations(cfg: DictConfig, task: str, demos: int) -> Path:
+    """The cell's store, collected (or completed) with what the preset's policies observe;
+    cells of one task and preset share it."""
+    suffix = "" if cfg.preset == "cpu" else f"_{cfg.preset}"
+    store = Path(cfg.data_dir) / f"{task}_{demos}{suffix}.zarr"
+    store.parent.mkdir(parents=True, exist_ok=True)
+    observation = PRESETS[cfg.preset].model().observation
+    collect(str(store), CollectionConfig.for_policy(task, demos, observation, workers=cfg.workers))
+    return store
 
 
 def evaluation(cfg: DictConfig, task: str, checkpoint: Path, folder: Path) -> dict:
@@ -279,7 +306,8 @@ def markdown(summary: dict, results: list[dict], cfg: DictConfig, command_line: 
         "",
         f"`python recipes/reproduce.py {' '.join(command_line)}`: {cfg.steps} training steps, "
         f"{cfg.demos} demos (unless the suite varies them), {cfg.episodes} evaluation episodes "
-        "per seed. Success %, mean ± std over seeds (n = seeds); paper: RLBench2 (method.md §6).",
+        "per seed. Success %, mean ± std over seeds (n = seeds); paper: RLBench2 "
+        "(docs/method.md §6).",
         "",
     ]
     for suite in dict.fromkeys(k[0] for k in summary):

@@ -97,12 +97,7 @@ class BimanualEnv(gym.Env):
         record: bool = False,
         task_options: Mapping[str, Any] | None = None,
     ):
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if task_options and not isinstance(task, str):
-            raise ValueError("task_options apply to a task given by name, not to a Task instance")
+        self._check_arguments(task, action_mode, render_mode, task_options)
         self.task = make_task(task, **(task_options or {})) if isinstance(task, str) else task
         self.robot = make_robot(self.task.robot)
         self.action_mode = action_mode
@@ -114,23 +109,8 @@ class BimanualEnv(gym.Env):
             self.camera_config = CameraConfig(
                 tuple(cameras), image_size, image_size, True, depth, points
             )
-        scene = dataclasses.replace(
-            SCENES[self.task.robot], shadows=shadows, multisampling=multisampling
-        )
-        resolution = max(self.camera_config.height, self.camera_config.width, image_size)
-        spec = build_scene(self.robot, scene, resolution)
-        self.task.setup(spec, scene)
-        self.model = spec.compile()
-        self.data = mujoco.MjData(self.model)
-        self.task.bind(self.model)
-        self.controller = KeyframeController(self.robot, self.model, self.data, controller)
-        self.cameras = CameraRig(self.model, self.camera_config)
-        self._render_rig = None
-        if max_episode_steps is None:
-            max_episode_steps = self.task.max_keyframe_steps
-            if action_mode == "joint":
-                max_episode_steps *= JOINT_STEPS_PER_KEYFRAME
-        self.max_episode_steps = int(max_episode_steps)
+        self._build_simulation(shadows, multisampling, image_size, controller)
+        self.max_episode_steps = self._episode_limit(max_episode_steps)
         self._tcp_sites = [self.model.site(f"{a}_tcp").id for a in self.robot.arm_names]
         self._tcp_reference = self._home_tcp_quaternions()
         self._action_low, self._action_high = self._action_bounds()
@@ -144,6 +124,45 @@ class BimanualEnv(gym.Env):
         self.keyframe_ends: list[int] = []
         self._gripper_command = np.ones(len(self.robot.arm_names))
         self.ik_posture: np.ndarray | None = None
+
+    @staticmethod
+    def _check_arguments(task, action_mode, render_mode, task_options) -> None:
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {action_mode!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if task_options and not isinstance(task, str):
+            raise ValueError("task_options apply to a task given by name, not to a Task instance")
+
+    def _build_simulation(
+        self,
+        shadows: bool,
+        multisampling: int,
+        image_size: int,
+        controller: ControllerConfig | None,
+    ) -> None:
+        """Scene + task objects compiled into one model, its data, the keyframe controller and
+        the camera rig (the offscreen buffer sized for the largest image asked for)."""
+        scene = dataclasses.replace(
+            SCENES[self.task.robot], shadows=shadows, multisampling=multisampling
+        )
+        resolution = max(self.camera_config.height, self.camera_config.width, image_size)
+        spec = build_scene(self.robot, scene, resolution)
+        self.task.setup(spec, scene)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.task.bind(self.model)
+        self.controller = KeyframeController(self.robot, self.model, self.data, controller)
+        self.cameras = CameraRig(self.model, self.camera_config)
+        self._render_rig = None
+
+    def _episode_limit(self, max_episode_steps: int | None) -> int:
+        """Actions per episode: the task's keyframe limit, in control steps in joint mode."""
+        if max_episode_steps is None:
+            max_episode_steps = self.task.max_keyframe_steps
+            if self.action_mode == "joint":
+                max_episode_steps *= JOINT_STEPS_PER_KEYFRAME
+        return int(max_episode_steps)
 
     def set_ik_posture(self, joints: np.ndarray | None) -> None:
         """Seed (and softly pull) the IK of later keyframe steps toward ``joints``

@@ -2,7 +2,7 @@
 
 KStar's joint head predicts the joint angles of the next keyframe. Seeding (and softly
 pulling) the controller's IK with them makes execution pick the configuration the network
-expects instead of whichever branch the solve from the current joints reaches (method.md §4,
+expects instead of whichever branch the solve from the current joints reaches (docs/method.md §4,
 "beyond the paper"). A collector can only hand an env its action, so the posture travels in
 it: ``[keyframe action, n_joints posture]``. A non-finite posture (a policy without a joint
 head writes NaN) seeds from the current joints, as without the wrapper.

@@ -120,9 +120,32 @@ class KStarDiffuser(nn.Module):
         instruction_cache: dict[str, torch.Tensor] | None = None,
     ):
         super().__init__()
-        self.config = c = config
-        self.robot = robot = make_robot(c.robot)
-        self.arms = len(robot.arm_names)
+        self.config = config
+        self.robot = make_robot(config.robot)
+        self.arms = len(self.robot.arm_names)
+        self._build_normalization(statistics)
+        # the construction order below fixes the parameter initialisation order (seeded runs)
+        observation_dim = self._build_observation_encoders()
+        self._build_language(text_encoder, instruction, instruction_cache)
+        c = config
+        self.fusion = FiLMFusion(
+            observation_dim, c.fusion_hidden, c.film_layers, c.text_dim if c.use_language else None
+        )
+        condition_dim = self._build_joint_structure(self.fusion.out_dim)
+        self.denoiser = ChunkDenoiser(
+            self.codec.model_dim,
+            c.chunk,
+            condition_dim,
+            c.denoiser_hidden,
+            c.denoiser_blocks,
+            c.step_embedding,
+        )
+        self.diffusion = ChunkDiffusion(c.train_steps, c.beta_schedule, c.prediction_type)
+
+    def _build_normalization(self, statistics: dict | None) -> None:
+        """Input bounds (training statistics over the robot's defaults), the normaliser and the
+        action codec; a statistic whose shape is not the robot's is refused here."""
+        robot, c = self.robot, self.config
         bounds = default_bounds(robot, c.n_objects)
         for key in bounds:
             if statistics and key in statistics:
@@ -142,15 +165,28 @@ class KStarDiffuser(nn.Module):
         self.normalizer = MinMaxNormalize(bounds, min_span=c.normalize_min_span)
         self.codec = ActionCodec(*action_position_bounds(bounds[TCP_POSE], statistics))
 
+    def _build_observation_encoders(self) -> int:
+        """The state encoder and, in image mode, the vision encoder; returns their joint width."""
+        c = self.config
         self.observation = c.observation
-        state_keys = self.observation.state
-        frame_dims = {k: int(np.prod(self.frame_shapes[k])) for k in state_keys}
+        frame_dims = {k: int(np.prod(self.frame_shapes[k])) for k in self.observation.state}
         self.state_encoder = StateEncoder(frame_dims, c.timesteps, c.state_hidden)
         observation_dim = self.state_encoder.out_dim
         self.vision = None
         if c.observation_mode == "image":
-            self.vision = VisionEncoder(c.vision, torch.as_tensor(robot.workspace))
+            self.vision = VisionEncoder(c.vision, torch.as_tensor(self.robot.workspace))
             observation_dim += self.vision.out_dim
+        return observation_dim
+
+    def _build_language(
+        self,
+        text_encoder: TextEncoder | None,
+        instruction: str | None,
+        instruction_cache: dict[str, torch.Tensor] | None,
+    ) -> None:
+        """The instruction cache, the (frozen, unsaved) text encoder when needed, and the
+        default instruction's feature."""
+        c = self.config
         # kept out of the module tree: frozen, and only its cached features are saved
         object.__setattr__(self, "text_encoder", None)
         self.instruction_cache: dict[str, torch.Tensor] = {
@@ -163,14 +199,15 @@ class KStarDiffuser(nn.Module):
         self.instruction = None
         if instruction is not None:
             self.set_instruction(instruction)
-        self.fusion = FiLMFusion(
-            observation_dim, c.fusion_hidden, c.film_layers, c.text_dim if c.use_language else None
-        )
-        feature_dim = self.fusion.out_dim
+
+    def _build_joint_structure(self, feature_dim: int) -> int:
+        """What KStar adds to a keyframe diffusion policy: the robot graph and its encoder, then
+        the kinematic head; returns the width of the denoiser's condition."""
+        c = self.config
         self.graph_features = self.graph_encoder = None
         if c.use_graph:
             self.graph_features = RobotGraphFeatures(
-                robot, c.history, inter_arm_edges=c.inter_arm_edges
+                self.robot, c.history, inter_arm_edges=c.inter_arm_edges
             )
             self.graph_encoder = GraphEncoder(
                 self.graph_features.graph, c.graph_encoder, c.graph_layers, c.graph_hidden
@@ -180,18 +217,10 @@ class KStarDiffuser(nn.Module):
         condition_dim = feature_dim
         if c.use_kinematics:
             self.kinematic_head = KinematicHead(
-                robot, feature_dim, c.joint_head_hidden, c.chunk, self.codec
+                self.robot, feature_dim, c.joint_head_hidden, c.chunk, self.codec
             )
             condition_dim += self.kinematic_head.pose_dim
-        self.denoiser = ChunkDenoiser(
-            self.codec.model_dim,
-            c.chunk,
-            condition_dim,
-            c.denoiser_hidden,
-            c.denoiser_blocks,
-            c.step_embedding,
-        )
-        self.diffusion = ChunkDiffusion(c.train_steps, c.beta_schedule, c.prediction_type)
+        return condition_dim
 
     # -- language --------------------------------------------------------------------------
     def _attach_text_encoder(self, text_encoder: TextEncoder | None = None) -> TextEncoder:

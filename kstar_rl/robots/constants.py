@@ -29,8 +29,8 @@ class BasePose:
 
 
 # Two Panda arms at the far edge of the table (x < 0), facing +x, side by side: the right arm on
-# the -y side, the left arm on the +y side (../shared/tasks.md). RLBench2's exact poses are not
-# recoverable; these keep every task region of tasks.md within reach of both arms.
+# the -y side, the left arm on the +y side, as in RLBench2. Its exact poses are not recoverable;
+# these keep every task region of docs/tasks.md within reach of both arms.
 PANDA_BASE_POSES: dict[str, BasePose] = {
     "left": BasePose((-0.35, 0.30, PANDA_TABLE_HEIGHT)),
     "right": BasePose((-0.35, -0.30, PANDA_TABLE_HEIGHT)),

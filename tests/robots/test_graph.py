@@ -5,7 +5,7 @@ from hypothesis import strategies as st
 
 from kstar_rl.robots import Kinematics, RobotGraph
 
-# (nodes per step, spatial edges per step, feature dim) from method.md §3
+# (nodes per step, spatial edges per step, feature dim) from docs/method.md §3
 COUNTS = {"panda": (14, 12, 19), "aloha": (12, 10, 17)}
 
 
