@@ -32,3 +32,30 @@ def tiny_clip(tmp_path_factory):
     from tiny_clip import save_tiny_clip
 
     return save_tiny_clip(tmp_path_factory.mktemp("tiny-clip"))
+
+
+# MuJoCo writes warnings (e.g. attaching a model with uncompiled keyframes) to MUJOCO_LOG.TXT in
+# the working directory; a suite run that leaves one behind fails.
+_MUJOCO_LOG = "MUJOCO_LOG.TXT"
+_logs_before: set[str] = set()
+
+
+def _mujoco_logs() -> set[str]:
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return {
+        p
+        for p in (os.path.join(os.getcwd(), _MUJOCO_LOG), os.path.join(root, _MUJOCO_LOG))
+        if os.path.exists(p)
+    }
+
+
+def pytest_sessionstart(session):
+    _logs_before.update(_mujoco_logs())
+
+
+def pytest_sessionfinish(session, exitstatus):
+    written = _mujoco_logs() - _logs_before
+    if written:
+        with open(sorted(written)[0]) as log:
+            print(f"\nMuJoCo wrote {sorted(written)} during the tests:\n{log.read()[-2000:]}")
+        session.exitstatus = 1
