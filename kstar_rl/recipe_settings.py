@@ -9,9 +9,11 @@ declares its settings as `Setting` rules; `check_settings` tests them all and ra
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
+
+from kstar_rl.plugins import load_plugins
 
 
 class SettingsError(ValueError):
@@ -24,13 +26,14 @@ class Setting:
 
     kind: ``int``, ``float``, ``bool``, ``str`` or ``list`` (a list's items are checked
     against ``item`` when given). minimum: the smallest number allowed. choices: the values
-    allowed (for a list: its items'). nullable: ``null`` is allowed. exists: a path (or list
-    of paths) that must exist.
+    allowed (for a list: its items'), or a function giving them when the check runs (a
+    registry's names, after the recipe's ``imports`` registered theirs). nullable: ``null``
+    is allowed. exists: a path (or list of paths) that must exist.
     """
 
     kind: type
     minimum: float | None = None
-    choices: Sequence[Any] | None = None
+    choices: Sequence[Any] | Callable[[], Sequence[Any]] | None = None
     nullable: bool = False
     exists: bool = False
     item: type | None = None
@@ -60,8 +63,9 @@ class Setting:
             return f"expected a string, got {value!r}"
         if self.minimum is not None and isinstance(value, (int, float)) and value < self.minimum:
             return f"expected >= {self.minimum}, got {value!r}"
-        if self.choices is not None and value not in self.choices:
-            return f"expected one of {list(self.choices)}, got {value!r}"
+        choices = self.choices() if callable(self.choices) else self.choices
+        if choices is not None and value not in choices:
+            return f"expected one of {list(choices)}, got {value!r}"
         if self.exists and not _exists(str(value)):
             return f"no such file or directory: {value!r}"
         return None
@@ -72,8 +76,15 @@ def _exists(path: str) -> bool:
 
 
 def check_settings(settings: Mapping[str, Any], rules: Mapping[str, Setting], recipe: str) -> None:
-    """Raise a `SettingsError` naming every setting of ``settings`` its rule refuses."""
+    """Raise a `SettingsError` naming every setting of ``settings`` its rule refuses. The
+    ``imports`` setting, when the recipe has one, is imported first (`load_plugins`), so that
+    the tasks and robots its modules register count as choices."""
     problems = []
+    if "imports" in rules and rules["imports"].problem(settings.get("imports")) is None:
+        try:
+            load_plugins(list(settings.get("imports") or ()))
+        except ImportError as error:
+            problems.append(f"  imports: {error}")
     for name, rule in rules.items():
         reason = rule.problem(settings.get(name))
         if reason:
@@ -85,3 +96,4 @@ def check_settings(settings: Mapping[str, Any], rules: Mapping[str, Setting], re
 COUNT = Setting(int, minimum=1)
 SEED = Setting(int, minimum=0)
 FLAG = Setting(bool)
+IMPORTS = Setting(list, item=str)  # modules that register tasks, robots, encoders (plugins)

@@ -25,11 +25,12 @@ from tqdm import tqdm
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.envs.scene import CAMERAS
-from kstar_rl.recipe_settings import COUNT, FLAG, SEED, Setting, check_settings
+from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, SEED, Setting, check_settings
 from kstar_rl.training import PRESETS
 
 SETTINGS = {
-    "tasks": Setting(list, item=str, choices=sorted(EXPERTS)),
+    "imports": IMPORTS,
+    "tasks": Setting(list, item=str, choices=lambda: sorted(EXPERTS)),
     "episodes": Setting(int, minimum=0),
     "out": Setting(str),
     "workers": COUNT,

@@ -30,12 +30,13 @@ from kstar_rl.data import ZarrStorage
 from kstar_rl.envs.tasks import TASKS
 from kstar_rl.evaluation import COLLECTORS, evaluate
 from kstar_rl.modules.config import SAMPLERS
-from kstar_rl.recipe_settings import COUNT, FLAG, SEED, Setting, check_settings
+from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, SEED, Setting, check_settings
 from kstar_rl.training import load_checkpoint, load_policy
 
 SETTINGS = {
+    "imports": IMPORTS,
     "checkpoint": Setting(str, exists=True),
-    "task": Setting(str, choices=sorted(TASKS), nullable=True),
+    "task": Setting(str, choices=lambda: sorted(TASKS), nullable=True),
     "device": Setting(str),
     "episodes": COUNT,
     "first_seed": SEED,

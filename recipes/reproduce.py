@@ -44,7 +44,7 @@ from omegaconf import DictConfig, OmegaConf
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.evaluation import evaluate, mean_gap_interval
-from kstar_rl.recipe_settings import COUNT, FLAG, Setting, check_settings
+from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, Setting, check_settings
 from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
 
 # docs/method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
@@ -91,10 +91,11 @@ SUITES = {
 
 
 SETTINGS = {
+    "imports": IMPORTS,
     "suite": Setting(str, choices=[*SUITES, "all"]),
     "preset": Setting(str, choices=sorted(PRESETS)),
     "variants": Setting(list, item=str, nullable=True),
-    "tasks": Setting(list, item=str, choices=sorted(EXPERTS)),
+    "tasks": Setting(list, item=str, choices=lambda: sorted(EXPERTS)),
     "seeds": Setting(list, item=int, minimum=0),
     "demos": COUNT,
     "steps": COUNT,

@@ -27,19 +27,20 @@ from omegaconf import DictConfig, OmegaConf
 
 from kstar_rl.devices import resolve_device
 from kstar_rl.distributed import init_distributed, shutdown_distributed
-from kstar_rl.recipe_settings import Setting, check_settings
+from kstar_rl.recipe_settings import IMPORTS, Setting, check_settings
 from kstar_rl.training import TrainSettings, train
 
 # the rest is checked by TrainSettings, before anything is trained or written
-SETTINGS = {"store": Setting(str, exists=True)}
+SETTINGS = {"imports": IMPORTS, "store": Setting(str, exists=True)}
 
 
 @hydra.main(config_path="config", config_name="train", version_base=None)
 def main(cfg: DictConfig) -> None:
     values = OmegaConf.to_container(cfg, resolve=True)
+    imports = values.pop("imports", [])
     stores = values["store"] if isinstance(values["store"], list) else [values["store"]]
     for store in stores:
-        check_settings({"store": store}, SETTINGS, "train")
+        check_settings({"imports": imports, "store": store}, SETTINGS, "train")
     settings = TrainSettings(**values)
     context = init_distributed(resolve_device(settings.device))
     try:

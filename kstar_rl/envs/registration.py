@@ -9,7 +9,8 @@ user's own module::
 
 after which every part that takes a task name (`BimanualEnv`, `make_env`, collection,
 training's stores, evaluation) accepts ``"touch_block"``. Worker processes started with
-``spawn`` import the package afresh: register in a module they import too, or use one worker.
+``spawn`` import the package afresh: name the module in `kstar_rl.plugins.load_plugins` (or a
+recipe's ``imports``) and they import it too.
 A new robot's table, lights and cameras are a `SceneConfig` given to `register_scene`.
 """
 

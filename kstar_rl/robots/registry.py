@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from functools import cache
 
+from kstar_rl.plugins import load_plugins
 from kstar_rl.registries import add_factory
 from kstar_rl.robots.aloha import make_aloha
 from kstar_rl.robots.description import BimanualRobot
@@ -16,6 +17,8 @@ ROBOTS: dict[str, Callable[[], BimanualRobot]] = {"panda": make_panda, "aloha": 
 @cache
 def make_robot(name: str) -> BimanualRobot:
     """The named robot (built once per process and shared: treat it as read-only)."""
+    if name not in ROBOTS:
+        load_plugins()  # a worker process: the parent's plugins register it here too
     try:
         factory = ROBOTS[name]
     except KeyError:

@@ -19,3 +19,4 @@ hydra:
   output_subdir: null
   job:
     chdir: false
+imports: []           # modules that register tasks, robots or encoders (docs/extending.md)

@@ -21,3 +21,4 @@ hydra:
   output_subdir: hydra
   job:
     chdir: false
+imports: []           # modules that register tasks, robots or encoders (docs/extending.md)

@@ -1,66 +1,36 @@
 """A task defined outside the package, registered with `register_task`, runs through
-collection -> training -> evaluation at tiny scale, with no edit inside kstar_rl."""
+collection -> training -> evaluation at tiny scale, with no edit inside kstar_rl; as a plugin
+module (``imports=[touch_block]``) the recipes and their spawn workers accept it too."""
 
 from __future__ import annotations
 
-import mujoco
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
+from touch_block import TouchBlock, register
 
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
-from kstar_rl.envs import TASKS, BimanualEnv, Task, env_id, register_task
-from kstar_rl.envs.experts import CLOSED, EXPERTS, OPEN, Expert, keyframe, make_expert, rollout
-from kstar_rl.envs.task import add_free_body, finger_masks, geom_mask, set_free_pose, touching
+from kstar_rl.envs import TASKS, BimanualEnv, env_id, register_task
+from kstar_rl.envs.experts import EXPERTS, make_expert, rollout
 from kstar_rl.evaluation import evaluate
-from kstar_rl.geometry import frame_from_axes, quaternion_to_matrix
-from kstar_rl.robots import make_robot
+from kstar_rl.plugins import IMPORTS_VARIABLE
+from kstar_rl.recipe_settings import SettingsError, check_settings
 from kstar_rl.training import TrainSettings, load_policy, train
 
-BLOCK_HALF = 0.03
+ROOT = Path(__file__).resolve().parents[2]
 TINY = {"denoiser_hidden": 32, "state_hidden": 32, "fusion_hidden": 32, "graph_hidden": 8,
         "joint_head_hidden": 32}  # fmt: skip
 
 
-class TouchBlock(Task):
-    name = "touch_block"
-    instruction = "Touch the block."
-    object_bodies = ("block",)
-    origin_low, origin_high = (0.10, -0.15), (0.20, -0.05)
-
-    def build(self, spec, scene):
-        add_free_body(
-            spec, "block", mujoco.mjtGeom.mjGEOM_BOX, [BLOCK_HALF] * 3, 0.2, [0.2, 0.6, 0.2, 1]
-        )
-
-    def bind(self, model):
-        super().bind(model)
-        self._block = geom_mask(model, [model.geom("block").id])
-        self._right_fingers = finger_masks(model, make_robot(self.robot), "right")
-
-    def place(self, model, data, rng):
-        centre = self.frame.to_world([0.0, 0.0, BLOCK_HALF])
-        set_free_pose(model, data, "block", centre, self.frame.quaternion())
-
-    def success(self, model, data):
-        return any(touching(data, self._block, finger) for finger in self._right_fingers)
-
-
-class TouchBlockExpert(Expert):
-    task_name = "touch_block"
-
-    def plan(self, rng):
-        top = self.env.task.frame.to_world([0.0, 0.0, 2 * BLOCK_HALF])
-        home = self.env.tcp_poses()[0]
-        left = (home[:3], quaternion_to_matrix(home[3:]), OPEN)
-        down = frame_from_axes([0.0, 0.0, -1.0], [1.0, 0.0, 0.0])
-        above = top + [0.0, 0.0, rng.uniform(0.08, 0.12)]
-        return [keyframe([left, (above, down, CLOSED)]), keyframe([left, (top, down, CLOSED)])]
-
-
 @pytest.fixture(scope="module")
 def registered():
-    register_task(TouchBlock, TouchBlockExpert)
+    register()
     yield
     TASKS.pop("touch_block")  # other tests see the built-in registries only
     EXPERTS.pop("touch_block")
@@ -100,3 +70,33 @@ def test_an_outside_task_collects_trains_and_evaluates(registered, tmp_path):
     summary = report.summary()
     assert summary["episodes"] == 2 and summary["errors"] == 0
     assert np.isfinite(result["losses"][-1][1])
+
+
+def test_a_recipe_imports_the_plugin_and_its_workers_see_the_task(tmp_path):
+    """collect_demos with ``imports=[touch_block]``: the task name passes the settings check,
+    and both spawn workers (which import the package afresh) build the task."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).parent)}
+    env.pop(IMPORTS_VARIABLE, None)
+    command = [
+        sys.executable, str(ROOT / "recipes" / "collect_demos.py"), "imports=[touch_block]",
+        "tasks=[touch_block]", "episodes=2", "workers=2", f"out={tmp_path}", "progress=false",
+        f"hydra.run.dir={tmp_path / 'hydra'}",
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert ZarrStorage(str(tmp_path / "touch_block.zarr")).n_episodes == 2
+
+
+def test_without_the_plugin_the_task_is_refused_by_name(monkeypatch):
+    path = ROOT / "recipes" / "collect_demos.py"
+    spec = importlib.util.spec_from_file_location("collect_demos", path)
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    monkeypatch.delenv(IMPORTS_VARIABLE, raising=False)
+    rules = recipe.SETTINGS
+    with pytest.raises(SettingsError, match=r"tasks: expected one of .*'touch_block_missing'"):
+        check_settings({"imports": [], "tasks": ["touch_block_missing"]}, rules, "collect_demos")
+    with pytest.raises(SettingsError, match=r"imports: .*'no_such_plugin_module'"):
+        check_settings({"imports": ["no_such_plugin_module"]}, rules, "collect_demos")
+    # a module that failed is not handed to workers
+    assert "no_such_plugin_module" not in os.environ.get(IMPORTS_VARIABLE, "")

@@ -8,6 +8,7 @@ from kstar_rl.envs.experts.lift_ball import LiftBallExpert
 from kstar_rl.envs.experts.pick_laptop import PickLaptopExpert
 from kstar_rl.envs.experts.push_box import PushBoxExpert
 from kstar_rl.envs.experts.sweep_dustpan import SweepDustpanExpert
+from kstar_rl.plugins import load_plugins
 
 EXPERTS: dict[str, type[Expert]] = {
     e.task_name: e
@@ -25,6 +26,8 @@ EXPERTS: dict[str, type[Expert]] = {
 
 def make_expert(env) -> Expert:
     """The scripted expert for ``env``'s task."""
+    if env.task.name not in EXPERTS:
+        load_plugins()
     try:
         return EXPERTS[env.task.name](env)
     except KeyError:

@@ -12,6 +12,7 @@ from kstar_rl.envs.tasks.lift_ball import LiftBall
 from kstar_rl.envs.tasks.pick_laptop import PickLaptop
 from kstar_rl.envs.tasks.push_box import PushBox
 from kstar_rl.envs.tasks.sweep_dustpan import SweepDustpan
+from kstar_rl.plugins import load_plugins
 
 TASKS: dict[str, type[Task]] = {
     t.name: t
@@ -29,6 +30,8 @@ TASKS: dict[str, type[Task]] = {
 
 def check_task_options(name: str, options: dict) -> None:
     """Raise naming the task or option when ``name`` is unknown or takes no such option."""
+    if name not in TASKS:
+        load_plugins()  # a worker process: the parent's plugins register it here too
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; expected one of {sorted(TASKS)}")
     accepted = inspect.signature(TASKS[name]).parameters
