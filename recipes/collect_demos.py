@@ -6,8 +6,9 @@
 
 Settings: recipes/config/collect_demos.yaml (hydra). Each task goes to ``<out>/<task>.zarr``.
 Rerunning the same command after an interruption resumes: committed episodes stay, and
-collection goes on from the next seed. Only successful episodes are kept; the failed seeds and
-their reasons are printed and kept in the store.
+collection goes on from the next seed. Only successful episodes without arm-arm contact are
+kept (``keep_arm_contact=true`` keeps those too); the refused seeds and their reasons are
+printed and kept in the store.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ SETTINGS = {
     "depth": FLAG,
     "points": FLAG,
     "progress": FLAG,
+    "keep_arm_contact": FLAG,
 }
 
 
@@ -51,7 +53,11 @@ def main(cfg: DictConfig) -> None:
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     for task in tasks:
-        common = dict(first_seed=int(cfg.first_seed), workers=int(cfg.workers))
+        common = dict(
+            first_seed=int(cfg.first_seed),
+            workers=int(cfg.workers),
+            keep_arm_contact=bool(cfg.keep_arm_contact),
+        )
         if cfg.preset is not None:  # record exactly what the preset's policy observes
             observation = PRESETS[cfg.preset].model().observation
             config = CollectionConfig.for_policy(task, int(cfg.episodes), observation, **common)

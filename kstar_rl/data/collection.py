@@ -4,8 +4,9 @@ Seeds are tried in increasing order from ``first_seed``; a seed whose episode is
 store, or that failed before, is skipped, so rerunning after an interruption goes on where the
 last committed episode left off. Rollouts run in worker processes; the parent alone writes,
 in seed order, so a collection is the same whatever the number of workers. Only successful
-episodes are stored; a failed one, or one whose rollout raised, is recorded in the store's
-``collection`` attribute with its reason and collection goes on.
+episodes without arm-arm contact are stored; a failed one, one whose arms touched, or one whose
+rollout raised, is recorded in the store's ``collection`` attribute with its reason and
+collection goes on.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from kstar_rl.envs import BimanualEnv
 from kstar_rl.envs.controller import ControllerConfig
 from kstar_rl.envs.experts import make_expert, rollout
 from kstar_rl.envs.tasks import make_task
+from kstar_rl.keys import SELF_COLLISION
 from kstar_rl.observation import PolicyObservation
 
 MAX_ROUNDS = 100  # give up when this many rounds of seeds commit nothing new
@@ -36,6 +38,9 @@ class CollectionConfig:
     image_size: int = 128
     depth: bool = False
     points: bool = False  # world-frame point images (the vision encoder's point channels)
+    # an expert episode whose arms touched each other is not a demonstration to imitate: it is
+    # refused like a failure (its seed and keyframe recorded); True keeps such episodes
+    keep_arm_contact: bool = False
 
     @classmethod
     def for_policy(cls, task: str, episodes: int, observation: PolicyObservation, **kw):
@@ -79,6 +84,10 @@ def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]
         episode = rollout(_WORKER_ENV["env"], _WORKER_ENV["expert"], seed)
         if not episode.success:
             return seed, None, f"expert failed after {episode.keyframe_steps} keyframes"
+        touched = [k for k, info in enumerate(episode.infos) if info[SELF_COLLISION]]
+        if touched and not config.keep_arm_contact:
+            where = f"keyframe {touched[0] + 1} of {len(episode.infos)}"
+            return seed, None, f"arm-arm contact in {where}"
         return seed, episode_frames(episode), ""
     except Exception as error:  # a bad episode is recorded, never fatal
         return seed, None, f"{type(error).__name__}: {error}"

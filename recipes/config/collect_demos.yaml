@@ -12,6 +12,8 @@ image_size: 128
 depth: false          # metric depth images
 points: false         # world-frame point images (the vision encoder's point channels)
 progress: true
+keep_arm_contact: false  # an expert episode whose arms touched is refused like a failure
+imports: []           # modules that register tasks, robots or encoders (docs/extending.md)
 
 hydra:
   run:
@@ -19,4 +21,3 @@ hydra:
   output_subdir: null
   job:
     chdir: false
-imports: []           # modules that register tasks, robots or encoders (docs/extending.md)

@@ -14,6 +14,7 @@ workers: 1            # envs stepped in parallel (ParallelEnv workers or collect
 collector: sync       # sync: Collector over a ParallelEnv; multisync: MultiSyncCollector
 progress: true
 out_dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+imports: []           # modules that register tasks, robots or encoders (docs/extending.md)
 
 hydra:
   run:
@@ -21,4 +22,3 @@ hydra:
   output_subdir: hydra
   job:
     chdir: false
-imports: []           # modules that register tasks, robots or encoders (docs/extending.md)

@@ -15,6 +15,7 @@ anchor_last: false     # train on each demo's final state too (TrainSettings.anc
 progress: false
 data_dir: data/demos
 out_dir: outputs/reproduce
+imports: []           # modules that register tasks, robots or encoders (docs/extending.md)
 
 hydra:
   run:
@@ -22,4 +23,3 @@ hydra:
   output_subdir: hydra
   job:
     chdir: false
-imports: []           # modules that register tasks, robots or encoders (docs/extending.md)

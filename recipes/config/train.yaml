@@ -30,6 +30,7 @@ action_source: command  # action labels: the keyframes the expert sent, or "meas
 anchor_last: false    # also train on each episode's last keyframe, holding it (tasks scored on a hold)
 model: {}             # overrides of the preset's KStarConfig, e.g. +model.use_graph=false
                       # +model.history=0 +model.use_language=true +model.vision.shift=0
+imports: []           # modules that register tasks, robots or encoders (docs/extending.md)
 
 hydra:
   run:
@@ -37,4 +38,3 @@ hydra:
   output_subdir: hydra
   job:
     chdir: false
-imports: []           # modules that register tasks, robots or encoders (docs/extending.md)

@@ -16,6 +16,7 @@ from kstar_rl.data import ZarrStorage, episode_frames
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs import BimanualEnv
 from kstar_rl.envs.experts import make_expert, rollout
+from kstar_rl.keys import SELF_COLLISION
 
 ROOT = Path(__file__).resolve().parents[2]
 LIFT_BALL_FAILING_SEED = 56  # the one seed of 0..99 the lift_ball expert fails (docs/tasks.md)
@@ -137,3 +138,31 @@ def test_random_kills_of_a_real_collection_never_break_resume(tmp_path):
     report = collect(store, CollectionConfig("lift_ball", 12))
     assert report.committed == 12
     assert ZarrStorage(store).episode_seeds.tolist() == list(range(12))
+
+
+def test_an_expert_episode_whose_arms_touched_is_refused_unless_kept(tmp_path, monkeypatch):
+    """Arm-arm contact in a demonstration is refused like a failure, naming the keyframe."""
+    import kstar_rl.data.collection as collection
+
+    def touching_on_seed_57(env, expert, seed):
+        episode = rollout(env, expert, seed)
+        if seed == 57:
+            episode.infos[1][SELF_COLLISION] = np.bool_(True)
+        return episode
+
+    monkeypatch.setattr(collection, "rollout", touching_on_seed_57)
+    store = str(tmp_path / "refused.zarr")
+    report = collect(store, CollectionConfig("lift_ball", episodes=2, first_seed=57))
+    assert ZarrStorage(store).episode_seeds.tolist() == [58, 59]
+    assert report.failed == {57: f"arm-arm contact in keyframe 2 of {report_keyframes(57)}"}
+    kept = str(tmp_path / "kept.zarr")
+    collect(kept, CollectionConfig("lift_ball", 2, first_seed=57, keep_arm_contact=True))
+    assert ZarrStorage(kept).episode_seeds.tolist() == [57, 58]
+
+
+def report_keyframes(seed: int) -> int:
+    env = BimanualEnv("lift_ball")
+    try:
+        return rollout(env, make_expert(env), seed).keyframe_steps
+    finally:
+        env.close()

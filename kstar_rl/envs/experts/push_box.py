@@ -13,8 +13,9 @@ start. The transit from home takes three keyframes so that the arms do not touch
 its elbow on the outer side; then the left hand alone goes to its approach pose; then the right
 hand to its own. Moving both at once, the left wrist crossed the right forearm's path in every
 episode; the right hand going to its approach pose first puts its forearm over the left's.
-At the end of the push the right arm reaches across to the left's side, and the forearms can
-still touch there (docs/tasks.md).
+At the end of the push the right arm reaches across to the left's side; its hand pushes nearer
+its corner of the face so that its forearm passes farther from the left's. Arm-arm contact is
+left in under 10% of episodes (docs/tasks.md), and collection refuses those.
 """
 
 from __future__ import annotations
@@ -44,6 +45,9 @@ RIGHT_SWING_OUT = (0.20, 0.10)
 class PushBoxExpert(Expert):
     task_name = "push_box"
     ends = (0.12, 0.15)  # hands' distance from the box centre along its x axis (m)
+    # the right hand (+x end) this much nearer its corner: at the end of the push the right arm
+    # reaches across to the left's side, and its forearm then passes farther from the left's
+    right_end_extra = 0.015
     push_height = (0.05, 0.07)  # TCP height above the table while pushing (m)
     overshoot = (0.025, 0.045)  # box centre goes this far past the patch's near edge (m)
     stroke = (0.10, 0.14)  # box travel per keyframe (m)
@@ -69,7 +73,10 @@ class PushBoxExpert(Expert):
         push = task.frame.direction([0, 1, 0])
         # the two contact points on the -y face, and how far along the push each one is
         behind = -(BOX_HALF[1] + FINGER_HALF_THICKNESS)
-        contacts = [box_frame.to_world([s * self._ends, behind, 0.0]) for s in self._signs]
+        contacts = [
+            box_frame.to_world([s * (self._ends + extra), behind, 0.0])
+            for s, extra in zip(self._signs, (0.0, self.right_end_extra), strict=True)
+        ]
         along = [(c - task.frame.position) @ push for c in contacts]
         progress = (box_frame.position - task.frame.position) @ push
         if self._phase in ("swing_out", "left_in", "right_in"):

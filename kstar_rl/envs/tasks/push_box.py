@@ -35,9 +35,11 @@ class PushBox(Task):
     instruction = "Push the box to the red area."
     object_bodies = ("box",)
     # The box starts near the middle (y ~ -0.05) so the left arm (base at y = +0.3) reaches
-    # behind it without crossing the right arm, and ends within the right arm's reach.
-    origin_low = (-0.04, 0.10)
-    origin_high = (0.04, 0.16)
+    # behind it without crossing the right arm, and ends within the right arm's reach. x from
+    # 0.0, not -0.04: nearer the bases, the left hand's approach pose behind the box's -x end
+    # met the right arm's shoulder (links 0-2) on 4 of seeds 20-39 (docs/tasks.md).
+    origin_low = (0.0, 0.0925)
+    origin_high = (0.08, 0.1525)
     yaw_range = np.deg2rad(10.0)
 
     def build(self, spec, scene):
