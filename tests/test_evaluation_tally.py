@@ -1,11 +1,15 @@
-"""Evaluation's tally: an errored episode is a failure and an error, whatever its flags say."""
+"""Evaluation's tally: an errored episode is a failure and an error, whatever its flags say;
+and the split of seeds over workers."""
 
 from __future__ import annotations
+
+from types import SimpleNamespace
 
 import torch
 from tensordict import TensorDict
 
-from kstar_rl.evaluation import _EpisodeLedger
+from kstar_rl.evaluation import _EpisodeLedger, _worker_env_fns
+from kstar_rl.modules import KStarConfig
 
 
 def steps(seeds, done, success, error) -> TensorDict:
@@ -36,3 +40,15 @@ def test_an_errored_episode_counts_as_an_error_and_a_failure():
     assert results[1].success and not results[1].error
     assert not results[2].success and results[2].error
     assert not results[3].success and not results[3].error
+
+
+def test_workers_split_the_seeds_each_rolled_out_once_and_filmed_where_it_runs(tmp_path):
+    """Worker w takes every workers-th seed from the w-th: together all seeds, none twice."""
+    model = SimpleNamespace(config=KStarConfig.cpu())
+    wanted, filmed = list(range(100, 107)), [100, 101]
+    fns = _worker_env_fns(
+        model, "lift_ball", wanted, filmed, 3, tmp_path, tmp_path / "log", {}, False
+    )
+    seeds = [fn.args[2] for fn in fns]
+    assert seeds == [[100, 103, 106], [101, 104], [102, 105]]
+    assert [fn.args[3] for fn in fns] == [[100], [101], []]
