@@ -6,6 +6,7 @@ asked for. Depth is metric (m along the camera axis); points are in the world fr
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import mujoco
@@ -51,11 +52,19 @@ class CameraConfig:
 class CameraRig:
     """Renders the configured cameras of a compiled scene."""
 
-    def __init__(self, model: mujoco.MjModel, config: CameraConfig):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        config: CameraConfig,
+        model_cameras: Mapping[str, str] | None = None,
+    ):
+        """``model_cameras`` maps a camera name of the config to the model's own camera of
+        that role, for models built elsewhere (gym-aloha's ``top`` is the ``overhead``)."""
         self.config = config
         self.model = model
         self._renderer = None
-        self._ids = {name: model.camera(name).id for name in config.names}
+        aliases = model_cameras or {}
+        self._ids = {name: model.camera(aliases.get(name, name)).id for name in config.names}
         if config.names:
             self._renderer = mujoco.Renderer(model, height=config.height, width=config.width)
             self._rays = {name: self._camera_rays(name) for name in config.names}
@@ -78,7 +87,7 @@ class CameraRig:
         out: dict[str, dict[str, np.ndarray]] = {m: {} for m in self.config.modalities}
         renderer = self._renderer
         for name in self.config.names:
-            renderer.update_scene(data, camera=name)
+            renderer.update_scene(data, camera=self._ids[name])
             if self.config.rgb:
                 out[RGB][name] = renderer.render().copy()
             if self.config.depth or self.config.points:

@@ -29,6 +29,8 @@ class ControllerConfig:
     Attributes:
         control_dt: control period (s): servo targets update and callbacks run at this rate.
         max_joint_speed: peak joint speed of a motion (rad/s); sets each motion's duration.
+        max_tcp_speed: peak TCP speed of a motion (m/s), or None: no bound beside the joints'
+            (a short, fast move jerks what a gripper holds).
         min_motion_time, max_motion_time: bounds on one arm motion (s).
         gripper_time: time given to an opening/closing gripper (s).
         settle_time: time after the motion before the step ends (s).
@@ -37,6 +39,7 @@ class ControllerConfig:
 
     control_dt: float = 0.02
     max_joint_speed: float = 1.2
+    max_tcp_speed: float | None = None
     min_motion_time: float = 0.3
     max_motion_time: float = 4.0
     gripper_time: float = 0.5
@@ -139,8 +142,7 @@ class KeyframeController:
         result = self.ik.solve(targets, start, seed=posture, posture=pull)
         report = ExecutionReport(ik_failure=~result.success)
         goal = result.joints  # failed arms keep their current joints
-        duration = 1.875 * float(np.max(np.abs(goal - start))) / cfg.max_joint_speed
-        duration = float(np.clip(duration, cfg.min_motion_time, cfg.max_motion_time))
+        duration = self.motion_time(start, goal)
         phases = [
             ("arm", duration),
             ("fingers", cfg.gripper_time),
@@ -169,6 +171,17 @@ class KeyframeController:
                     return report
         return report
 
+    def motion_time(self, start: np.ndarray, goal: np.ndarray, tcp_distance: float = 0.0) -> float:
+        """Duration (s) of the minimum-jerk motion from ``start`` to ``goal`` joints: the
+        largest joint change at ``max_joint_speed`` peak speed (and the longest TCP path,
+        ``tcp_distance`` in m, at ``max_tcp_speed``), within the configured bounds (a
+        minimum-jerk profile peaks at 1.875 times its mean speed)."""
+        cfg = self.config
+        duration = 1.875 * float(np.max(np.abs(goal - start))) / cfg.max_joint_speed
+        if cfg.max_tcp_speed is not None:
+            duration = max(duration, 1.875 * tcp_distance / cfg.max_tcp_speed)
+        return float(np.clip(duration, cfg.min_motion_time, cfg.max_motion_time))
+
     def execute_joints(
         self,
         joints: np.ndarray,
@@ -194,10 +207,11 @@ class KeyframeController:
                 mujoco.mj_step(self.model, self.data)
         report.physics_steps += self.substeps
         report.control_steps += 1
-        self._check_contacts(report)
+        self.check_contacts(report)
         return bool(on_control_step and on_control_step())
 
-    def _check_contacts(self, report: ExecutionReport) -> None:
+    def check_contacts(self, report: ExecutionReport) -> None:
+        """Flag arm-arm and arm-table contacts of the current state in ``report``."""
         n = self.data.ncon
         if n == 0:
             return

@@ -51,12 +51,74 @@ from kstar_rl.keys import (
     TCP_POSE,
     TIME,
 )
-from kstar_rl.robots import make_robot
+from kstar_rl.robots import BimanualRobot, make_robot
 
 ACTION_MODES = ("keyframe", "joint")
 KEYFRAME_ARM_DIM = 8  # xyz, quaternion (w, x, y, z), gripper
 SETTLE_ON_RESET = 0.2  # s of physics after placing objects, so they rest on the table
 JOINT_STEPS_PER_KEYFRAME = 50  # joint mode's default limit: 1 s of control per keyframe step
+
+
+def keyframe_action_bounds(robot: BimanualRobot) -> tuple[np.ndarray, np.ndarray]:
+    """float64 bounds of a keyframe action: the workspace, unit-box quaternions, grippers."""
+    n_arms = len(robot.arm_names)
+    ws_lo, ws_hi = robot.workspace
+    low = np.tile(np.concatenate([ws_lo, -np.ones(4), [0.0]]), n_arms)
+    high = np.tile(np.concatenate([ws_hi, np.ones(4), [1.0]]), n_arms)
+    return low, high
+
+
+def parse_keyframe(robot: BimanualRobot, action) -> tuple[dict, np.ndarray, bool]:
+    """Validate a keyframe action -> (arm -> (position, quaternion), openings, clipped)."""
+    n_arms = len(robot.arm_names)
+    a = as_finite_vector(action, KEYFRAME_ARM_DIM * n_arms, ACTION)
+    lo, hi = robot.workspace
+    targets, openings, clipped = {}, np.zeros(n_arms), False
+    for k, arm in enumerate(robot.arm_names):
+        part = a[KEYFRAME_ARM_DIM * k : KEYFRAME_ARM_DIM * (k + 1)]
+        position = np.clip(part[:3], lo, hi)
+        clipped |= bool(np.any(position != part[:3]))
+        quaternion = as_unit_quaternion(part[3:7], f"{arm} keyframe quaternion")
+        targets[arm] = (position, quaternion)
+        openings[k] = 1.0 if part[7] >= 0.5 else 0.0
+    return targets, openings, clipped
+
+
+def observation_space(robot: BimanualRobot, n_objects: int, cameras: CameraConfig) -> spaces.Dict:
+    """The observation space every keyframe env of the library shares (module docstring)."""
+    n, n_arms = robot.n_joints, len(robot.arm_names)
+
+    def box(shape, low=-np.inf, high=np.inf, dtype=np.float32):
+        return spaces.Box(low, high, shape, dtype=dtype)
+
+    fields = {
+        JOINT_POS: box((n,)),
+        JOINT_VEL: box((n,)),
+        GRIPPER: box((n_arms,), 0.0, 1.0),
+        TCP_POSE: box((n_arms, 7)),
+        OBJECT_STATE: box((n_objects, 7)),
+    }
+    if cameras.names:
+        h, w = cameras.height, cameras.width
+        shapes = {
+            RGB: ((h, w, 3), 0, 255, np.uint8),
+            DEPTH: ((h, w), 0.0, np.inf, np.float32),
+            POINTS: ((h, w, 3), -np.inf, np.inf, np.float32),
+        }
+        for modality in cameras.modalities:
+            shape, low, high, dtype = shapes[modality]
+            fields[modality] = spaces.Dict(
+                {name: box(shape, low, high, dtype) for name in cameras.names}
+            )
+    return spaces.Dict(fields)
+
+
+def sign_toward(quaternions: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``[n, 4]`` quaternions with each sign flipped where needed so that q . reference >= 0
+    (see `BimanualEnv.tcp_poses`)."""
+    out = np.array(quaternions, dtype=np.float64)
+    out[np.sum(out * reference, axis=1) < 0] *= -1
+    return out
 
 
 class BimanualEnv(gym.Env):
@@ -181,39 +243,10 @@ class BimanualEnv(gym.Env):
         if self.action_mode == "joint":
             lo, hi = self.robot.joint_limits.T
             return np.concatenate([lo, np.zeros(n_arms)]), np.concatenate([hi, np.ones(n_arms)])
-        ws_lo, ws_hi = self.robot.workspace
-        low = np.tile(np.concatenate([ws_lo, -np.ones(4), [0.0]]), n_arms)
-        high = np.tile(np.concatenate([ws_hi, np.ones(4), [1.0]]), n_arms)
-        return low, high
+        return keyframe_action_bounds(self.robot)
 
     def _make_observation_space(self) -> spaces.Dict:
-        n, n_arms = self.robot.n_joints, len(self.robot.arm_names)
-        n_objects = len(self.task.object_bodies)
-
-        def box(shape, low=-np.inf, high=np.inf, dtype=np.float32):
-            return spaces.Box(low, high, shape, dtype=dtype)
-
-        fields = {
-            JOINT_POS: box((n,)),
-            JOINT_VEL: box((n,)),
-            GRIPPER: box((n_arms,), 0.0, 1.0),
-            TCP_POSE: box((n_arms, 7)),
-            OBJECT_STATE: box((n_objects, 7)),
-        }
-        cfg = self.camera_config
-        if cfg.names:
-            h, w = cfg.height, cfg.width
-            shapes = {
-                RGB: ((h, w, 3), 0, 255, np.uint8),
-                DEPTH: ((h, w), 0.0, np.inf, np.float32),
-                POINTS: ((h, w, 3), -np.inf, np.inf, np.float32),
-            }
-            for modality in cfg.modalities:
-                shape, low, high, dtype = shapes[modality]
-                fields[modality] = spaces.Dict(
-                    {name: box(shape, low, high, dtype) for name in cfg.names}
-                )
-        return spaces.Dict(fields)
+        return observation_space(self.robot, len(self.task.object_bodies), self.camera_config)
 
     # -- gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -274,18 +307,7 @@ class BimanualEnv(gym.Env):
     # -- actions ---------------------------------------------------------------------------
     def parse_keyframe(self, action) -> tuple[dict, np.ndarray, bool]:
         """Validate a keyframe action -> (arm -> (position, quaternion), openings, clipped)."""
-        n_arms = len(self.robot.arm_names)
-        a = as_finite_vector(action, KEYFRAME_ARM_DIM * n_arms, ACTION)
-        lo, hi = self.robot.workspace
-        targets, openings, clipped = {}, np.zeros(n_arms), False
-        for k, arm in enumerate(self.robot.arm_names):
-            part = a[KEYFRAME_ARM_DIM * k : KEYFRAME_ARM_DIM * (k + 1)]
-            position = np.clip(part[:3], lo, hi)
-            clipped |= bool(np.any(position != part[:3]))
-            quaternion = as_unit_quaternion(part[3:7], f"{arm} keyframe quaternion")
-            targets[arm] = (position, quaternion)
-            openings[k] = 1.0 if part[7] >= 0.5 else 0.0
-        return targets, openings, clipped
+        return parse_keyframe(self.robot, action)
 
     def parse_joint_action(self, action) -> tuple[np.ndarray, np.ndarray, bool]:
         a = as_finite_vector(action, self.action_space.shape[0], ACTION)
@@ -305,8 +327,7 @@ class BimanualEnv(gym.Env):
         controller."""
         out = np.empty((len(self._tcp_sites), 7))
         out[:, :3] = self.data.site_xpos[self._tcp_sites]
-        out[:, 3:] = self._tcp_quaternions(self.data)
-        out[np.sum(out[:, 3:] * self._tcp_reference, axis=1) < 0, 3:] *= -1
+        out[:, 3:] = sign_toward(self._tcp_quaternions(self.data), self._tcp_reference)
         return out
 
     def _tcp_quaternions(self, data: mujoco.MjData) -> np.ndarray:

@@ -24,7 +24,6 @@ from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks import TASKS
 
 NAMESPACE = "kstar_rl"
-ENTRY_POINT = "kstar_rl.envs.env:BimanualEnv"
 
 
 def env_id(task: str) -> str:
@@ -91,4 +90,10 @@ def register_all() -> None:
 
 def _register_env_id(name: str, replace: bool = False) -> None:
     if env_id(name) not in gym.registry or replace:
-        gym.register(id=env_id(name), entry_point=ENTRY_POINT, kwargs={"task": name})
+        gym.register(id=env_id(name), entry_point=TASKS[name].entry_point, kwargs={"task": name})
+
+
+def make_task_env(task: str, **env_kwargs) -> gym.Env:
+    """The bare gymnasium env of a task name (its class is the task's ``entry_point``), as
+    collection and the benches drive it; ``env_kwargs`` go to that class."""
+    return gym.make(env_id(task), disable_env_checker=True, **env_kwargs).unwrapped

@@ -55,6 +55,8 @@ class Task(abc.ABC):
         origin_low, origin_high: box (x, y) from which the task origin is drawn (world, m).
         yaw_range: the task frame's yaw is drawn from [-yaw_range, yaw_range] (rad).
         max_keyframe_steps: episode limit in keyframes (RLBench2: 25).
+        entry_point: the gymnasium env class that runs the task (``module:Class``): the
+            library's `BimanualEnv`, or an adapter around another benchmark's env.
     """
 
     name: ClassVar[str]
@@ -65,6 +67,7 @@ class Task(abc.ABC):
     origin_high: ClassVar[tuple[float, float]]
     yaw_range: ClassVar[float] = 0.0
     max_keyframe_steps: ClassVar[int] = 25
+    entry_point: ClassVar[str] = "kstar_rl.envs.env:BimanualEnv"
 
     def __init__(self):
         self.frame: TaskFrame | None = None

@@ -22,6 +22,10 @@ from kstar_rl.robots.description import BimanualRobot, add_tcp_site, joints_unde
 SOURCE_SCENE = "bimanual_viperx_transfer_cube.xml"
 ARM_ROOTS = {"left": "vx300s_left", "right": "vx300s_right"}
 KINEMATIC_ROOT = "aloha_root"
+# the ViperX finger plates (gym-aloha's meshes) about the TCP: the fingertips reach this far
+# past it along the approach, and the plates this far either side across the fingers (m)
+FINGER_REACH = 0.06
+FINGER_HALF_WIDTH = 0.03
 
 
 def _tcp_body(arm: str) -> str:
@@ -59,6 +63,12 @@ def _scene_facts() -> tuple[dict[str, float], dict[str, np.ndarray]]:
         centre = data.geom_xpos[pads].mean(axis=0)
         offsets[arm] = rotation.T @ (centre - data.xpos[gripper])
     return home, offsets
+
+
+def tcp_offsets() -> dict[str, np.ndarray]:
+    """Per arm, the TCP's position in its ``gripper_link`` frame (m); the TCP body has the
+    gripper link's orientation."""
+    return _scene_facts()[1]
 
 
 def build_aloha_spec() -> mujoco.MjSpec:

@@ -1,19 +1,21 @@
-"""The contract every registered task keeps (one parametrised suite over all tasks)."""
+"""The contract every registered task keeps (one parametrised suite over all tasks), whatever
+env class runs it (`BimanualEnv`, or `GymAlohaEnv` for gym-aloha's tasks)."""
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
 import kstar_rl.envs  # noqa: F401  (registers the ids)
-from kstar_rl.envs import TASKS, BimanualEnv, env_id
+from kstar_rl.envs import TASKS, env_id
 from kstar_rl.envs.experts import make_expert, rollout
+from kstar_rl.envs.registration import make_task_env
 
 TASK_NAMES = sorted(TASKS)
 
 
 @pytest.fixture(scope="module", params=TASK_NAMES)
 def env(request):
-    env = BimanualEnv(request.param)
+    env = make_task_env(request.param)
     yield env
     env.close()
 
@@ -123,7 +125,7 @@ def test_out_of_workspace_is_clipped_and_flagged(env):
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_solves_seeded_episode(task):
-    env = BimanualEnv(task, record=True)
+    env = make_task_env(task, record=True)
     episode = rollout(env, make_expert(env), seed=0)
     assert episode.success
     traj = episode.trajectory
@@ -136,7 +138,7 @@ def test_expert_solves_seeded_episode(task):
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_success_rate(task):
     """20 seeded episodes (bench/experts.py runs 100 for docs/tasks.md)."""
-    env = BimanualEnv(task)
+    env = make_task_env(task)
     expert = make_expert(env)
     wins = sum(rollout(env, expert, seed).success for seed in range(100, 120))
     env.close()

@@ -7,12 +7,16 @@ import numpy as np
 import pytest
 
 from kstar_rl.envs import BimanualEnv
-from kstar_rl.envs.task import set_free_pose
+from kstar_rl.envs.task import Task, set_free_pose
 from kstar_rl.envs.tasks import TASKS
 from kstar_rl.envs.tasks.lift_ball import SUCCESS_HEIGHT_ABOVE_TABLE
 
 
-@pytest.mark.parametrize("task", sorted(TASKS))
+# gym-aloha's tasks have gym-aloha's success rule (tests/envs/test_gym_aloha.py)
+OWN_TASKS = sorted(name for name, task in TASKS.items() if task.entry_point == Task.entry_point)
+
+
+@pytest.mark.parametrize("task", OWN_TASKS)
 def test_the_start_of_every_episode_is_not_a_success(task):
     env = BimanualEnv(task)
     try:

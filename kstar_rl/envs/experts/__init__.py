@@ -1,7 +1,9 @@
 """Scripted experts, one per task, and the rollout that records demonstrations."""
 
 from kstar_rl.envs.experts.aloha_handover_item_easy import AlohaHandoverItemExpert
+from kstar_rl.envs.experts.aloha_insertion import AlohaInsertionExpert
 from kstar_rl.envs.experts.aloha_lift_plate import AlohaLiftPlateExpert
+from kstar_rl.envs.experts.aloha_transfer_cube import AlohaTransferCubeExpert
 from kstar_rl.envs.experts.base import CLOSED, OPEN, Episode, Expert, keyframe, rollout
 from kstar_rl.envs.experts.handover_item_easy import HandoverItemExpert
 from kstar_rl.envs.experts.lift_ball import LiftBallExpert
@@ -20,6 +22,8 @@ EXPERTS: dict[str, type[Expert]] = {
         SweepDustpanExpert,
         AlohaHandoverItemExpert,
         AlohaLiftPlateExpert,
+        AlohaTransferCubeExpert,
+        AlohaInsertionExpert,
     )
 }
 

@@ -34,6 +34,13 @@ def keyframe(poses) -> np.ndarray:
     return np.concatenate(parts).astype(np.float32)
 
 
+def toward(direction, current) -> np.ndarray:
+    """``direction`` or its opposite, whichever is nearer ``current``: a parallel gripper is
+    symmetric, and the nearer of its two finger directions spares the wrist a half-turn."""
+    direction = np.asarray(direction, dtype=np.float64)
+    return direction if np.dot(direction, current) >= 0 else -direction
+
+
 class Expert(abc.ABC):
     """A scripted keyframe policy for one task."""
 

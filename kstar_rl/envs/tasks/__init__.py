@@ -7,6 +7,7 @@ import inspect
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks.aloha_handover_item_easy import AlohaHandoverItemEasy
 from kstar_rl.envs.tasks.aloha_lift_plate import AlohaLiftPlate
+from kstar_rl.envs.tasks.gym_aloha import AlohaInsertion, AlohaTransferCube
 from kstar_rl.envs.tasks.handover_item_easy import HandoverItemEasy
 from kstar_rl.envs.tasks.lift_ball import LiftBall
 from kstar_rl.envs.tasks.pick_laptop import PickLaptop
@@ -24,6 +25,8 @@ TASKS: dict[str, type[Task]] = {
         SweepDustpan,
         AlohaHandoverItemEasy,
         AlohaLiftPlate,
+        AlohaTransferCube,
+        AlohaInsertion,
     )
 }
 
