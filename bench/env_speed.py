@@ -16,11 +16,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import mujoco
 import numpy as np
 
-from kstar_rl.envs import TASKS, BimanualEnv, CameraConfig
+from kstar_rl.envs import TASKS, BimanualEnv, CameraConfig, Task
 from kstar_rl.envs.cameras import CameraRig
 from kstar_rl.envs.experts import make_expert
 from kstar_rl.envs.experts.base import expert_rng
 from kstar_rl.envs.scene import CAMERAS
+
+# the library's own tasks (gym-aloha's step through gym-aloha: not what this measures)
+OWN_TASKS = sorted(name for name, task in TASKS.items() if task.entry_point == Task.entry_point)
 
 
 def raw_step_rate(env: BimanualEnv, steps: int = 5000) -> float:
@@ -81,7 +84,7 @@ def render_ms(task: str, size: int, repeats: int = 20) -> dict[str, float]:
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--tasks", nargs="*", default=sorted(TASKS))
+    parser.add_argument("--tasks", nargs="*", default=OWN_TASKS)
     args = parser.parse_args()
     print("\n### Physics and env step rates\n")
     print(

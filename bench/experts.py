@@ -19,12 +19,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from kstar_rl.envs import TASKS, BimanualEnv
+from kstar_rl.envs import TASKS
 from kstar_rl.envs.experts import make_expert, rollout
+from kstar_rl.envs.registration import make_task_env
 
 
 def run_task(task: str, seeds: list[int]) -> list[dict]:
-    env = BimanualEnv(task)
+    env = make_task_env(task)
     expert = make_expert(env)
     rows = []
     for seed in seeds:

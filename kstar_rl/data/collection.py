@@ -18,9 +18,9 @@ from dataclasses import dataclass, field
 
 from kstar_rl.data.episodes import episode_frames
 from kstar_rl.data.zarr_storage import ZarrStorage
-from kstar_rl.envs import BimanualEnv
 from kstar_rl.envs.controller import ControllerConfig
 from kstar_rl.envs.experts import make_expert, rollout
+from kstar_rl.envs.registration import make_task_env
 from kstar_rl.envs.tasks import make_task
 from kstar_rl.keys import SELF_COLLISION
 from kstar_rl.observation import PolicyObservation
@@ -72,7 +72,7 @@ def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]
     """One expert rollout in a worker: (seed, frames or None, failure reason)."""
     try:
         if _WORKER_ENV.get("config") != config:
-            env = BimanualEnv(
+            env = make_task_env(
                 config.task,
                 cameras=config.cameras,
                 image_size=config.image_size,

@@ -7,7 +7,13 @@ from kstar_rl.envs.cameras import CameraConfig
 from kstar_rl.envs.controller import ControllerConfig, KeyframeController
 from kstar_rl.envs.env import BimanualEnv
 from kstar_rl.envs.ik_posture import IKPostureInAction
-from kstar_rl.envs.registration import env_id, register_all, register_scene, register_task
+from kstar_rl.envs.registration import (
+    env_id,
+    make_task_env,
+    register_all,
+    register_scene,
+    register_task,
+)
 from kstar_rl.envs.task import Task, TaskFrame
 from kstar_rl.envs.tasks import TASKS, make_task
 from kstar_rl.envs.torchrl_env import make_env
@@ -26,6 +32,7 @@ __all__ = [
     "env_id",
     "make_env",
     "make_task",
+    "make_task_env",
     "register_all",
     "register_scene",
     "register_task",

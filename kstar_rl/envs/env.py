@@ -142,6 +142,8 @@ class BimanualEnv(gym.Env):
     """
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
+    # camera name -> the model's own camera of that role (none: the scene has the six names)
+    model_cameras: ClassVar[dict[str, str]] = {}
 
     def __init__(
         self,

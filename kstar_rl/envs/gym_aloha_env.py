@@ -119,6 +119,7 @@ class GymAlohaEnv(gym.Env):
 
     metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
     info_entries: ClassVar[dict[str, torch.dtype]] = {TASK_STAGE: torch.int64}
+    model_cameras: ClassVar[dict[str, str]] = GYM_ALOHA_CAMERAS
 
     def __init__(
         self,
@@ -162,7 +163,7 @@ class GymAlohaEnv(gym.Env):
         # visual settings only, read by this env's own renderers
         self.model.vis.quality.offsamples = 0
         self.model.light_castshadow[:] = 0
-        self.cameras = CameraRig(self.model, self.camera_config, GYM_ALOHA_CAMERAS)
+        self.cameras = CameraRig(self.model, self.camera_config, self.model_cameras)
         # a bounded integral: pressing on an object or the table never winds up a large force
         gains = self.model.actuator_gainprm[self.controller.arm_actuators, 0]
         self._max_offset = MAX_INTEGRAL_TORQUE / gains
@@ -258,7 +259,7 @@ class GymAlohaEnv(gym.Env):
             return None
         if self._render_rig is None:
             config = CameraConfig(("overhead",), 256, 256)
-            self._render_rig = CameraRig(self.model, config, GYM_ALOHA_CAMERAS)
+            self._render_rig = CameraRig(self.model, config, self.model_cameras)
         return self._render_rig.render(self.data)[RGB]["overhead"]
 
     def close(self):

@@ -22,12 +22,15 @@ from kstar_rl.envs.experts import EXPERTS, Expert
 from kstar_rl.envs.scene import SCENES, SceneConfig
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks import TASKS
+from kstar_rl.plugins import load_plugins
 
 NAMESPACE = "kstar_rl"
 
 
 def env_id(task: str) -> str:
     """The gymnasium id of a task name (``"lift_ball"`` -> ``"kstar_rl/LiftBall-v0"``)."""
+    if task not in TASKS:
+        load_plugins()  # a worker process: the parent's plugins register it here too
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r}; expected one of {sorted(TASKS)}")
     camel = "".join(part.capitalize() for part in task.split("_"))

@@ -48,7 +48,8 @@ def make_env(
     wrappers: Sequence[Callable[[gym.Env], gym.Env]] = (),
     **env_kwargs,
 ) -> TransformedEnv:
-    """A TorchRL env for ``task`` (a task name); ``env_kwargs`` go to `BimanualEnv`.
+    """A TorchRL env for ``task`` (a task name); ``env_kwargs`` go to its env class
+    (`BimanualEnv`, or `GymAlohaEnv` for gym-aloha's tasks).
 
     ``wrappers`` are applied to the gymnasium env in order (see `kstar_rl.envs.episode_wrappers`);
     the ``info`` entries they declare in ``info_entries`` are read like the env's own.
@@ -61,7 +62,8 @@ def make_env(
         torch.Size([2])
     """
     gym_env = gym.make(env_id(task), disable_env_checker=True, **env_kwargs)
-    extra: dict[str, torch.dtype] = {}
+    # what the task's env class adds to info (`GymAlohaEnv`: gym-aloha's stage), then wrappers'
+    extra: dict[str, torch.dtype] = dict(getattr(gym_env.unwrapped, "info_entries", {}))
     for wrap in wrappers:
         gym_env = wrap(gym_env)
         extra.update(getattr(gym_env, "info_entries", {}))

@@ -11,7 +11,6 @@ from kstar_rl.envs.task import Task, set_free_pose
 from kstar_rl.envs.tasks import TASKS
 from kstar_rl.envs.tasks.lift_ball import SUCCESS_HEIGHT_ABOVE_TABLE
 
-
 # gym-aloha's tasks have gym-aloha's success rule (tests/envs/test_gym_aloha.py)
 OWN_TASKS = sorted(name for name, task in TASKS.items() if task.entry_point == Task.entry_point)
 

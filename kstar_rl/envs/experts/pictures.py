@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from kstar_rl.envs.cameras import CameraConfig, CameraRig
-from kstar_rl.envs.env import BimanualEnv
 from kstar_rl.envs.experts import make_expert, rollout
+from kstar_rl.envs.registration import make_task_env
 from kstar_rl.keys import RGB
 
 VIEWS = ("front", "overhead")
@@ -17,8 +17,8 @@ def episode_picture(
 ) -> tuple[np.ndarray, bool]:
     """``[2 * height, len(views) * width, 3]`` picture: the views at reset (top row) and after
     the expert's episode (bottom row), and whether the expert succeeded."""
-    env = BimanualEnv(task)
-    rig = CameraRig(env.model, CameraConfig(tuple(views), height, width))
+    env = make_task_env(task)
+    rig = CameraRig(env.model, CameraConfig(tuple(views), height, width), env.model_cameras)
     try:
         env.reset(seed=seed)
         start = np.concatenate([rig.render(env.data)[RGB][v] for v in views], axis=1)
