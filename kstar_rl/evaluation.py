@@ -16,6 +16,7 @@ import shutil
 import tempfile
 import time
 import traceback
+from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import partial
@@ -44,6 +45,7 @@ from kstar_rl.keys import (
     OBSERVATION,
     SELF_COLLISION,
     SUCCESS,
+    TASK_STAGE,
 )
 from kstar_rl.modules import KStarActor, KStarDiffuser
 from kstar_rl.modules.config import SAMPLERS
@@ -115,6 +117,7 @@ class EpisodeResult:
     ik_failure: bool
     self_collision: bool
     error: str = ""
+    stage: int = -1  # the highest task stage reached, where the env reports one (gym-aloha)
 
 
 @dataclass
@@ -145,6 +148,8 @@ class EvaluationReport:
             if n
             else 0.0,
             "errors": sum(bool(e.error) for e in self.episodes),
+            # where failures stopped, on staged benchmarks: stage -> episodes that reached it last
+            "stages": dict(sorted(Counter(e.stage for e in self.episodes if e.stage >= 0).items())),
             "seconds": self.seconds,
             "video": self.video,
         }
@@ -306,6 +311,7 @@ class _EpisodeLedger:
         error = nxt[EPISODE_ERROR].reshape(-1).tolist()
         ik = nxt[IK_FAILURE].reshape(len(batch), -1).any(-1).tolist()
         collision = nxt[SELF_COLLISION].reshape(-1).tolist()
+        stages = nxt[TASK_STAGE].reshape(-1).tolist() if TASK_STAGE in nxt.keys() else None
         for i, t in enumerate(traj):
             e = self.open.setdefault(t, {"steps": 0, "ik": False, "collision": False})
             e["steps"] += 1
@@ -322,6 +328,7 @@ class _EpisodeLedger:
                         ik_failure=e["ik"],
                         self_collision=e["collision"],
                         error="raised (see errors)" if error[i] else "",
+                        stage=int(stages[i]) if stages is not None else -1,
                     )
 
     @property

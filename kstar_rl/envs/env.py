@@ -20,108 +20,36 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar
+from typing import Any
 
-import gymnasium as gym
 import mujoco
 import numpy as np
 from gymnasium import spaces
 
 from kstar_rl.envs.cameras import CameraConfig, CameraRig
-from kstar_rl.envs.controller import ControllerConfig, ExecutionReport, KeyframeController
+from kstar_rl.envs.controller import ControllerConfig, KeyframeController
+from kstar_rl.envs.keyframe_env import (
+    KeyframeEnv,
+    keyframe_action_bounds,
+    observation_space,
+    sign_toward,
+)
 from kstar_rl.envs.scene import SCENES, build_scene
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks import make_task
-from kstar_rl.geometry import as_finite_vector, as_unit_quaternion
+from kstar_rl.geometry import as_finite_vector
 from kstar_rl.keys import (
     ACTION,
-    DEPTH,
-    GRIPPER,
-    GRIPPER_COMMAND,
-    IK_FAILURE,
-    JOINT_POS,
-    JOINT_VEL,
-    KEYFRAME_ENDS,
-    OBJECT_STATE,
-    POINTS,
     RGB,
-    SELF_COLLISION,
-    SUCCESS,
-    TABLE_COLLISION,
-    TCP_POSE,
-    TIME,
 )
-from kstar_rl.robots import BimanualRobot, make_robot
+from kstar_rl.robots import make_robot
 
 ACTION_MODES = ("keyframe", "joint")
-KEYFRAME_ARM_DIM = 8  # xyz, quaternion (w, x, y, z), gripper
 SETTLE_ON_RESET = 0.2  # s of physics after placing objects, so they rest on the table
 JOINT_STEPS_PER_KEYFRAME = 50  # joint mode's default limit: 1 s of control per keyframe step
 
 
-def keyframe_action_bounds(robot: BimanualRobot) -> tuple[np.ndarray, np.ndarray]:
-    """float64 bounds of a keyframe action: the workspace, unit-box quaternions, grippers."""
-    n_arms = len(robot.arm_names)
-    ws_lo, ws_hi = robot.workspace
-    low = np.tile(np.concatenate([ws_lo, -np.ones(4), [0.0]]), n_arms)
-    high = np.tile(np.concatenate([ws_hi, np.ones(4), [1.0]]), n_arms)
-    return low, high
-
-
-def parse_keyframe(robot: BimanualRobot, action) -> tuple[dict, np.ndarray, bool]:
-    """Validate a keyframe action -> (arm -> (position, quaternion), openings, clipped)."""
-    n_arms = len(robot.arm_names)
-    a = as_finite_vector(action, KEYFRAME_ARM_DIM * n_arms, ACTION)
-    lo, hi = robot.workspace
-    targets, openings, clipped = {}, np.zeros(n_arms), False
-    for k, arm in enumerate(robot.arm_names):
-        part = a[KEYFRAME_ARM_DIM * k : KEYFRAME_ARM_DIM * (k + 1)]
-        position = np.clip(part[:3], lo, hi)
-        clipped |= bool(np.any(position != part[:3]))
-        quaternion = as_unit_quaternion(part[3:7], f"{arm} keyframe quaternion")
-        targets[arm] = (position, quaternion)
-        openings[k] = 1.0 if part[7] >= 0.5 else 0.0
-    return targets, openings, clipped
-
-
-def observation_space(robot: BimanualRobot, n_objects: int, cameras: CameraConfig) -> spaces.Dict:
-    """The observation space every keyframe env of the library shares (module docstring)."""
-    n, n_arms = robot.n_joints, len(robot.arm_names)
-
-    def box(shape, low=-np.inf, high=np.inf, dtype=np.float32):
-        return spaces.Box(low, high, shape, dtype=dtype)
-
-    fields = {
-        JOINT_POS: box((n,)),
-        JOINT_VEL: box((n,)),
-        GRIPPER: box((n_arms,), 0.0, 1.0),
-        TCP_POSE: box((n_arms, 7)),
-        OBJECT_STATE: box((n_objects, 7)),
-    }
-    if cameras.names:
-        h, w = cameras.height, cameras.width
-        shapes = {
-            RGB: ((h, w, 3), 0, 255, np.uint8),
-            DEPTH: ((h, w), 0.0, np.inf, np.float32),
-            POINTS: ((h, w, 3), -np.inf, np.inf, np.float32),
-        }
-        for modality in cameras.modalities:
-            shape, low, high, dtype = shapes[modality]
-            fields[modality] = spaces.Dict(
-                {name: box(shape, low, high, dtype) for name in cameras.names}
-            )
-    return spaces.Dict(fields)
-
-
-def sign_toward(quaternions: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """``[n, 4]`` quaternions with each sign flipped where needed so that q . reference >= 0
-    (see `BimanualEnv.tcp_poses`)."""
-    out = np.array(quaternions, dtype=np.float64)
-    out[np.sum(out * reference, axis=1) < 0] *= -1
-    return out
-
-
-class BimanualEnv(gym.Env):
+class BimanualEnv(KeyframeEnv):
     """A bimanual MuJoCo manipulation task.
 
     Args:
@@ -140,10 +68,6 @@ class BimanualEnv(gym.Env):
         task_options: constructor arguments of the named task (e.g. ``{"grasp_assist": True}``
             for sweep_dustpan).
     """
-
-    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
-    # camera name -> the model's own camera of that role (none: the scene has the six names)
-    model_cameras: ClassVar[dict[str, str]] = {}
 
     def __init__(
         self,
@@ -228,16 +152,6 @@ class BimanualEnv(gym.Env):
                 max_episode_steps *= JOINT_STEPS_PER_KEYFRAME
         return int(max_episode_steps)
 
-    def set_ik_posture(self, joints: np.ndarray | None) -> None:
-        """Seed (and softly pull) the IK of later keyframe steps toward ``joints``
-        [n_joints]; ``None`` (the default, also after reset) seeds from the current joints.
-
-        A policy that predicts joint angles (KStar's joint head) or a planner passes them here.
-        """
-        if joints is not None:
-            joints = as_finite_vector(joints, self.robot.n_joints, "IK posture")
-        self.ik_posture = joints
-
     # -- spaces ----------------------------------------------------------------------------
     def _action_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         """float64 bounds of the action (the float32 space rounds them)."""
@@ -263,12 +177,7 @@ class BimanualEnv(gym.Env):
         for _ in range(round(SETTLE_ON_RESET / model.opt.timestep)):
             mujoco.mj_step(model, data)
         self._steps = 0
-        self.ik_posture = None
-        self.trajectory, self.keyframe_ends = [], []
-        if self.record:
-            self._record_frame()
-        report = ExecutionReport(ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool))
-        return self._observation(), self._info(report, False, False)
+        return self._start_episode()
 
     def step(self, action):
         if self.action_mode == "keyframe":
@@ -307,10 +216,6 @@ class BimanualEnv(gym.Env):
             self._render_rig.close()
 
     # -- actions ---------------------------------------------------------------------------
-    def parse_keyframe(self, action) -> tuple[dict, np.ndarray, bool]:
-        """Validate a keyframe action -> (arm -> (position, quaternion), openings, clipped)."""
-        return parse_keyframe(self.robot, action)
-
     def parse_joint_action(self, action) -> tuple[np.ndarray, np.ndarray, bool]:
         a = as_finite_vector(action, self.action_space.shape[0], ACTION)
         clipped_action = np.minimum(np.maximum(a, self._action_low), self._action_high)
@@ -346,28 +251,6 @@ class BimanualEnv(gym.Env):
         mujoco.mj_kinematics(self.model, data)
         return self._tcp_quaternions(data)
 
-    def _observation(self) -> dict:
-        c, f32 = self.controller, np.float32
-        obs = {
-            JOINT_POS: self.data.qpos[c.qpos_index].astype(f32),
-            JOINT_VEL: self.data.qvel[c.qvel_index].astype(f32),
-            GRIPPER: c.gripper_openings().astype(f32),
-            TCP_POSE: self.tcp_poses().astype(f32),
-            OBJECT_STATE: self.task.object_state(self.data).astype(f32),
-        }
-        obs.update(self.cameras.render(self.data))
-        return obs
-
-    def _info(self, report: ExecutionReport, success: bool, clipped: bool) -> dict:
-        return {
-            SUCCESS: np.bool_(success),
-            IK_FAILURE: report.ik_failure.astype(bool),
-            SELF_COLLISION: np.bool_(report.self_collision),
-            TABLE_COLLISION: np.bool_(report.table_collision),
-            "physics_steps": np.int64(report.physics_steps),
-            "action_clipped": np.bool_(clipped),
-        }
-
     # -- dense recording -------------------------------------------------------------------
     def _on_control_step(self) -> bool:
         self.task.on_control_step(self.model, self.data, self._gripper_command)
@@ -375,27 +258,3 @@ class BimanualEnv(gym.Env):
             self._record_frame()
         self._success = self.task.success(self.model, self.data)
         return self._success
-
-    def _record_frame(self) -> None:
-        c = self.controller
-        frame = {
-            TIME: np.float64(self.data.time),
-            JOINT_POS: c.joint_positions(),
-            JOINT_VEL: c.joint_velocities(),
-            GRIPPER: c.gripper_openings(),
-            GRIPPER_COMMAND: self._gripper_command.copy(),
-            TCP_POSE: self.tcp_poses(),
-            OBJECT_STATE: self.task.object_state(self.data),
-        }
-        for modality, images in self.cameras.render(self.data).items():
-            for name, image in images.items():
-                frame[f"{modality}/{name}"] = image
-        self.trajectory.append(frame)
-
-    def dense_trajectory(self) -> dict[str, np.ndarray]:
-        """The recorded control-step frames stacked per key, plus ``keyframe_ends``."""
-        if not self.trajectory:
-            raise RuntimeError("nothing recorded: create the env with record=True and reset it")
-        out = {k: np.stack([f[k] for f in self.trajectory]) for k in self.trajectory[0]}
-        out[KEYFRAME_ENDS] = np.array(self.keyframe_ends, dtype=np.int64)
-        return out

@@ -42,34 +42,20 @@ from kstar_rl.envs.controller import (
     KeyframeController,
     minimum_jerk,
 )
-from kstar_rl.envs.env import (
+from kstar_rl.envs.keyframe_env import (
+    KeyframeEnv,
     keyframe_action_bounds,
     observation_space,
-    parse_keyframe,
     sign_toward,
 )
 from kstar_rl.envs.tasks import make_task
 from kstar_rl.envs.tasks.gym_aloha import GymAlohaTask
-from kstar_rl.geometry import as_finite_vector
 from kstar_rl.keys import (
-    GRIPPER,
-    GRIPPER_COMMAND,
-    IK_FAILURE,
-    JOINT_POS,
-    JOINT_VEL,
-    KEYFRAME_ENDS,
-    OBJECT_STATE,
     RGB,
-    SELF_COLLISION,
-    SUCCESS,
-    TABLE_COLLISION,
-    TCP_POSE,
-    TIME,
+    TASK_STAGE,
 )
 from kstar_rl.robots import IKConfig, make_robot
 from kstar_rl.robots.aloha import ARM_ROOTS, tcp_offsets
-
-TASK_STAGE = "task_stage"
 
 # the library's camera roles -> gym-aloha's cameras
 GYM_ALOHA_CAMERAS = {
@@ -108,7 +94,7 @@ def _observation_without_images(self, physics) -> collections.OrderedDict:
     return obs
 
 
-class GymAlohaEnv(gym.Env):
+class GymAlohaEnv(KeyframeEnv):
     """A gym-aloha task with keyframe actions (module docstring).
 
     Args take `BimanualEnv`'s meaning: ``task`` a gym-aloha task name (``aloha_transfer_cube``,
@@ -117,7 +103,6 @@ class GymAlohaEnv(gym.Env):
     ``controller`` keyframe timing (default `GYM_ALOHA_CONTROLLER`).
     """
 
-    metadata: ClassVar[dict] = {"render_modes": ["rgb_array"], "render_fps": 50}
     info_entries: ClassVar[dict[str, torch.dtype]] = {TASK_STAGE: torch.int64}
     model_cameras: ClassVar[dict[str, str]] = GYM_ALOHA_CAMERAS
 
@@ -185,12 +170,6 @@ class GymAlohaEnv(gym.Env):
         self.trajectory: list[dict[str, np.ndarray]] = []
         self.keyframe_ends: list[int] = []
 
-    def set_ik_posture(self, joints: np.ndarray | None) -> None:
-        """Seed the IK of later keyframe steps from ``joints`` (see `BimanualEnv`)."""
-        if joints is not None:
-            joints = as_finite_vector(joints, self.robot.n_joints, "IK posture")
-        self.ik_posture = joints
-
     # -- gymnasium API ---------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -198,13 +177,8 @@ class GymAlohaEnv(gym.Env):
         self._steps = self._control_steps = self._stage = 0
         self._done = False
         self._offset = np.zeros(self.robot.n_joints)
-        self.ik_posture = None
         self._gripper_command = self.controller.gripper_openings()
-        self.trajectory, self.keyframe_ends = [], []
-        if self.record:
-            self._record_frame()
-        report = ExecutionReport(ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool))
-        return self._observation(), self._info(report, False, False)
+        return self._start_episode()
 
     def step(self, action):
         if self._done:
@@ -249,10 +223,6 @@ class GymAlohaEnv(gym.Env):
             truncated,
             self._info(report, success, clipped),
         )
-
-    def parse_keyframe(self, action) -> tuple[dict, np.ndarray, bool]:
-        """Validate a keyframe action -> (arm -> (position, quaternion), openings, clipped)."""
-        return parse_keyframe(self.robot, action)
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -315,53 +285,8 @@ class GymAlohaEnv(gym.Env):
         identity = np.tile([1.0, 0.0, 0.0, 0.0], (len(self._grippers), 1))
         return self._tcp_poses(data, identity)[:, 3:]
 
-    def _observation(self) -> dict:
-        c, f32 = self.controller, np.float32
-        obs = {
-            JOINT_POS: c.joint_positions().astype(f32),
-            JOINT_VEL: c.joint_velocities().astype(f32),
-            GRIPPER: c.gripper_openings().astype(f32),
-            TCP_POSE: self.tcp_poses().astype(f32),
-            OBJECT_STATE: self.task.object_state(self.data).astype(f32),
-        }
-        obs.update(self.cameras.render(self.data))
-        return obs
-
     def _info(self, report: ExecutionReport, success: bool, clipped: bool) -> dict:
-        return {
-            SUCCESS: np.bool_(success),
-            IK_FAILURE: report.ik_failure.astype(bool),
-            SELF_COLLISION: np.bool_(report.self_collision),
-            TABLE_COLLISION: np.bool_(report.table_collision),
-            "physics_steps": np.int64(report.physics_steps),
-            "action_clipped": np.bool_(clipped),
-            TASK_STAGE: np.int64(self._stage),
-        }
-
-    # -- dense recording -------------------------------------------------------------------
-    def _record_frame(self) -> None:
-        c = self.controller
-        frame = {
-            TIME: np.float64(self.data.time),
-            JOINT_POS: c.joint_positions(),
-            JOINT_VEL: c.joint_velocities(),
-            GRIPPER: c.gripper_openings(),
-            GRIPPER_COMMAND: np.asarray(self._gripper_command, dtype=np.float64).copy(),
-            TCP_POSE: self.tcp_poses(),
-            OBJECT_STATE: self.task.object_state(self.data),
-        }
-        for modality, images in self.cameras.render(self.data).items():
-            for name, image in images.items():
-                frame[f"{modality}/{name}"] = image
-        self.trajectory.append(frame)
-
-    def dense_trajectory(self) -> dict[str, np.ndarray]:
-        """The recorded control-step frames stacked per key, plus ``keyframe_ends``."""
-        if not self.trajectory:
-            raise RuntimeError("nothing recorded: create the env with record=True and reset it")
-        out = {k: np.stack([f[k] for f in self.trajectory]) for k in self.trajectory[0]}
-        out[KEYFRAME_ENDS] = np.array(self.keyframe_ends, dtype=np.int64)
-        return out
+        return {**super()._info(report, success, clipped), TASK_STAGE: np.int64(self._stage)}
 
 
 def _normalised_gripper(finger_position: float) -> float:

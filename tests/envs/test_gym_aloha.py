@@ -13,8 +13,8 @@ from gym_aloha.utils import sample_box_pose, sample_insertion_pose
 
 from kstar_rl.envs import make_env
 from kstar_rl.envs.experts import make_expert, rollout
-from kstar_rl.envs.gym_aloha_env import TASK_STAGE
 from kstar_rl.envs.registration import make_task_env
+from kstar_rl.keys import TASK_STAGE
 from kstar_rl.robots import Kinematics, make_robot
 from kstar_rl.robots.aloha import ARM_ROOTS, FINGER_HALF_WIDTH, FINGER_REACH, tcp_offsets
 

@@ -47,3 +47,4 @@ def test_transfer_cube_collects_trains_and_evaluates(tmp_path):
     summary = evaluate(load_policy(result["checkpoint"]), TASK, episodes=1).summary()
     assert summary["episodes"] == 1 and summary["errors"] == 0
     assert 1 <= summary["mean_keyframe_steps"] <= 25
+    assert sum(summary["stages"].values()) == 1  # gym-aloha's stage (0-4) of the episode

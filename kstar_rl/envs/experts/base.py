@@ -13,7 +13,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from kstar_rl.envs.env import BimanualEnv
+from kstar_rl.envs.keyframe_env import KeyframeEnv
 from kstar_rl.geometry import matrix_to_quaternion
 from kstar_rl.keys import SUCCESS
 
@@ -46,7 +46,7 @@ class Expert(abc.ABC):
 
     task_name: ClassVar[str]
 
-    def __init__(self, env: BimanualEnv):
+    def __init__(self, env: KeyframeEnv):
         if env.task.name != self.task_name:
             raise ValueError(
                 f"{type(self).__name__} solves {self.task_name!r}, not {env.task.name!r}"
@@ -78,7 +78,7 @@ class Episode:
     trajectory: dict[str, np.ndarray] | None = None  # dense frames (env.record=True)
 
 
-def rollout(env: BimanualEnv, expert: Expert, seed: int) -> Episode:
+def rollout(env: KeyframeEnv, expert: Expert, seed: int) -> Episode:
     """Run the expert for one episode from ``env.reset(seed=seed)``."""
     observation, _ = env.reset(seed=seed)
     expert.reset(expert_rng(seed))
