@@ -12,7 +12,7 @@ import numpy as np
 from kstar_rl.envs.experts.aloha_transfer_cube import ACROSS, UP
 from kstar_rl.envs.experts.base import CLOSED, OPEN, Expert, keyframe, toward
 from kstar_rl.geometry import frame_from_axes, quaternion_to_matrix
-from kstar_rl.keys import OBJECT_STATE
+from kstar_rl.keys import OBJECT_STATE, TCP_POSE
 from kstar_rl.robots.aloha import FINGER_REACH
 
 PEG_HALF = np.array([0.06, 0.01, 0.01])  # gym-aloha's red_peg
@@ -66,7 +66,7 @@ class AlohaInsertionExpert(Expert):
         state = np.asarray(observation[OBJECT_STATE][:2], dtype=np.float64)
         (peg, peg_rot), (socket, socket_rot) = ((p[:3], quaternion_to_matrix(p[3:])) for p in state)
         tip = peg + peg_rot @ [-PEG_HALF[0], 0.0, 0.0]  # the peg's free end, as it hangs
-        tcp = np.asarray(observation["tcp_pose"][1, :3], dtype=np.float64)
+        tcp = np.asarray(observation[TCP_POSE][1, :3], dtype=np.float64)
         axis = socket_rot[:, 0]  # the socket's open end lies along its +x
         pin_end = socket + PIN_HALF_LENGTH * axis
         out = pin_end + (SOCKET_HALF_LENGTH - PIN_HALF_LENGTH + self.stand_off) * axis
