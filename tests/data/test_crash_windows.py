@@ -71,12 +71,16 @@ def reference(tmp_path, monkeypatch):
     return contents(path), len(seen)
 
 
+@pytest.mark.parametrize("stride", [7, pytest.param(1, marks=pytest.mark.slow)])
 def test_a_kill_at_every_write_boundary_leaves_a_store_that_resumes(
-    tmp_path, monkeypatch, reference
+    tmp_path, monkeypatch, reference, stride
 ):
+    """A kill at every ``stride``-th boundary and at the last: every boundary in
+    ``make test-all``; by default one in seven (about 20 kills, spread over the collection's
+    creation, appends and records)."""
     (seeds, frames), writes = reference
     assert seeds == [0, 2] and writes > 100  # creation, key registration, two appends, records
-    for k in range(writes):
+    for k in sorted({*range(0, writes, stride), writes - 1}):
         path = str(tmp_path / f"killed_{k}.zarr")
         with killed_at(k, monkeypatch), pytest.raises(Killed):
             collect(path, CollectionConfig("lift_ball", EPISODES))

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import zarr
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from kstar_rl.data.layout import StoreError
@@ -70,18 +70,22 @@ def set_meta(url: str, ends: np.ndarray) -> None:
         meta.create_array(name, data=np.asarray(values), fill_value=-1)
 
 
-@settings(
-    max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
-)
-@given(ends=ends_arrays())
-def test_episode_ends_open_as_documented_or_are_refused(store, ends):
-    set_meta(store, ends)
-    expected = expected_episodes(ends)
-    try:
-        storage = ZarrStorage(store)
-    except StoreError:
-        assert expected is None, ends
-        return
-    assert expected is not None, ends
-    assert storage.n_episodes == expected
-    assert len(storage) == (int(ends[expected - 1]) if expected else 0)
+@pytest.mark.parametrize("examples", [200, pytest.param(1000, marks=pytest.mark.slow)])
+def test_episode_ends_open_as_documented_or_are_refused(store, examples):
+    """Generated ``episode_ends`` arrays: 200 by default, 1000 in ``make test-all``."""
+
+    @settings(max_examples=examples, deadline=None)
+    @given(ends=ends_arrays())
+    def opens_as_documented(ends):
+        set_meta(store, ends)
+        expected = expected_episodes(ends)
+        try:
+            storage = ZarrStorage(store)
+        except StoreError:
+            assert expected is None, ends
+            return
+        assert expected is not None, ends
+        assert storage.n_episodes == expected
+        assert len(storage) == (int(ends[expected - 1]) if expected else 0)
+
+    opens_as_documented()

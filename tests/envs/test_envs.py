@@ -135,11 +135,15 @@ def test_expert_solves_seeded_episode(task):
     env.close()
 
 
+@pytest.mark.parametrize(
+    ("episodes", "wins_needed"), [(10, 10), pytest.param(40, 38, marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize("task", TASK_NAMES)
-def test_expert_success_rate(task):
-    """20 seeded episodes (bench/experts.py runs 100 for docs/tasks.md)."""
+def test_expert_success_rate(task, episodes, wins_needed):
+    """Seeded episodes from 100 on: 10, all won, by default; 40 in ``make test-all``
+    (bench/experts.py runs 100 for docs/tasks.md)."""
     env = make_task_env(task)
     expert = make_expert(env)
-    wins = sum(rollout(env, expert, seed).success for seed in range(100, 120))
+    wins = sum(rollout(env, expert, seed).success for seed in range(100, 100 + episodes))
     env.close()
-    assert wins >= 19
+    assert wins >= wins_needed

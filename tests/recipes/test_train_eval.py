@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -9,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate, wilson_interval
@@ -100,7 +102,7 @@ def test_an_episode_that_raises_is_a_recorded_failure(store, tmp_path):
     assert "simulated failure" in report.episodes[0].error and not report.episodes[0].success
 
 
-@pytest.mark.parametrize("collector", ["sync", "multisync"])
+@pytest.mark.parametrize("collector", ["sync", pytest.param("multisync", marks=pytest.mark.slow)])
 def test_collectors_over_two_workers_evaluate_every_seed_once(store, tmp_path, collector):
     model = load_policy(train(settings(store, tmp_path / "t", 1))["checkpoint"])
     report = evaluate(
@@ -188,10 +190,23 @@ def test_demo_job_at_tiny_scale(tmp_path):
     ).exists()
 
 
+def reproduce_recipe():
+    """recipes/reproduce.py as a module, to call its steps in-process (no second start-up)."""
+    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "recipes" / "reproduce.py")
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    return recipe
+
+
+def reproduce_config(overrides: list[str]):
+    """The recipe's configuration as hydra composes it from the same overrides."""
+    base = OmegaConf.load(ROOT / "recipes" / "config" / "reproduce.yaml")
+    base.pop("hydra")
+    return OmegaConf.merge(base, OmegaConf.from_dotlist(overrides))
+
+
 def test_reproduce_at_tiny_scale(tmp_path):
-    command = [
-        sys.executable,
-        str(ROOT / "recipes" / "reproduce.py"),
+    overrides = [
         "suite=main",
         "tasks=[lift_ball]",
         "seeds=[0]",
@@ -205,6 +220,7 @@ def test_reproduce_at_tiny_scale(tmp_path):
         f"data_dir={tmp_path / 'data'}",
         f"out_dir={tmp_path / 'out'}",
     ]
+    command = [sys.executable, str(ROOT / "recipes" / "reproduce.py"), *overrides]
     printed = subprocess.run(
         command, capture_output=True, text=True, check=True, timeout=600
     ).stdout
@@ -218,22 +234,39 @@ def test_reproduce_at_tiny_scale(tmp_path):
     assert [s for s, _ in results[0]["evaluations"]] == [4]
     assert (tmp_path / "out" / "main_bars.png").exists()
     assert (tmp_path / "out" / "main_curves.png").exists()
-    rerun = subprocess.run(command, capture_output=True, text=True, check=True, timeout=600).stdout
-    assert rerun.count("seed 0") == 2  # finished cells are read back, not retrained
-    only = subprocess.run(
-        [*command, "variants=[dp_ee]"], capture_output=True, text=True, check=True, timeout=600
-    ).stdout
-    assert "main       dp_ee" in only and "main       kstar" not in only
-    misspelt = subprocess.run([*command, "variants=[dpee]"], capture_output=True, text=True)
-    assert misspelt.returncode != 0 and "unknown variants ['dpee']" in misspelt.stderr
-    longer = [c if not c.startswith("steps=") else "steps=5" for c in command]
-    refused = subprocess.run(longer, capture_output=True, text=True, timeout=600)
-    assert refused.returncode != 0
-    assert "was trained with steps=4, but this run asks for steps=5" in refused.stderr
-    components = [c if not c.startswith("suite=") else "suite=components" for c in command]
+    checkpoint = tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed0" / "final.pt"
+    trained_at = checkpoint.stat().st_mtime_ns
+
+    # the recipe's own steps, in-process: which cells a run asks for, and a finished cell
+    recipe = reproduce_recipe()
+    cfg = reproduce_config(overrides)
+    _, variant, task, cell_overrides = recipe.cells(cfg)[0]
+    again = recipe.run_cell(cfg, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+    assert again == results[0] and checkpoint.stat().st_mtime_ns == trained_at  # read back
+    only = recipe.cells(reproduce_config([*overrides, "variants=[dp_ee]"]))
+    assert [v for _, v, _, _ in only] == ["dp_ee"]
+    with pytest.raises(ValueError, match=r"unknown variants \['dpee'\]"):
+        recipe.cells(reproduce_config([*overrides, "variants=[dpee]"]))
+    longer = reproduce_config([*overrides, "steps=5"])
+    with pytest.raises(ValueError, match="was trained with steps=4, but this run asks for steps=5"):
+        recipe.run_cell(longer, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+
+    # another suite with more episodes: the main KStar cell is its "full" twin, evaluated
+    # again (not retrained); each suite writes its own table
     main_table = (tmp_path / "out" / "results_main.md").read_text()
-    subprocess.run(components, capture_output=True, text=True, check=True, timeout=600)
-    # each suite writes its own table: the components run leaves the main table as it was
+    components = [
+        {
+            "suite=main": "suite=components",
+            "episodes=1": "episodes=2",
+            "eval_every=4": "eval_every=0",
+        }.get(c, c)
+        for c in command
+    ]
+    printed = subprocess.run(
+        components, capture_output=True, text=True, check=True, timeout=600
+    ).stdout
+    assert printed.count("(2 episodes)") == 3
+    assert checkpoint.stat().st_mtime_ns == trained_at
     assert (tmp_path / "out" / "results_main.md").read_text() == main_table
     assert (
         "| components | no kinematics | lift_ball | 0 |"
@@ -254,13 +287,6 @@ def test_reproduce_at_tiny_scale(tmp_path):
         "no_kinematics": None,
         "no_graph_no_kinematics": None,
     }
-    # more evaluation episodes: the finished cells are evaluated again, not retrained
-    checkpoint = tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed0" / "final.pt"
-    trained_at = checkpoint.stat().st_mtime_ns
-    more = [c if not c.startswith("episodes=") else "episodes=2" for c in components]
-    printed = subprocess.run(more, capture_output=True, text=True, check=True, timeout=600).stdout
-    assert printed.count("(2 episodes)") == 3
-    assert checkpoint.stat().st_mtime_ns == trained_at
     full = json.loads(
         (
             tmp_path / "out" / "components" / "full" / "lift_ball" / "seed0" / "result.json"
