@@ -52,26 +52,33 @@ def torchrun(store: str, out: Path, steps: int, *extra: str) -> str:
     return done.stdout
 
 
-def test_two_ranks_train_identical_replicas_on_their_own_shards(store, tmp_path):
-    printed = torchrun(store, tmp_path / "ddp", 4)
+@pytest.fixture(scope="module")
+def ddp_run(store, tmp_path_factory) -> tuple[Path, str]:
+    """One 4-step run of two ranks (its folder and what it printed), shared by the tests."""
+    out = tmp_path_factory.mktemp("ddp")
+    return out, torchrun(store, out, 4)
+
+
+def test_two_ranks_train_identical_replicas_on_their_own_shards(ddp_run):
+    out, printed = ddp_run
     ranks = dict(re.findall(r"rank (\d)/2: episodes (\[[^\]]*\]); replicas agree: True", printed))
     assert set(ranks) == {"0", "1"}, printed  # both compared their weights: identical
     assert ranks["0"] == "[0, 2]" and ranks["1"] == "[1, 3]"  # disjoint shards
-    state = load_checkpoint(tmp_path / "ddp" / "final.pt")
+    state = load_checkpoint(out / "final.pt")
     assert state["step"] == 4 and len(state["rng_by_rank"]) == 2
     assert not torch.equal(*state["rng_by_rank"])  # each rank drew its own noise
     # rank 0's checkpoint loads as a plain single-process policy
-    trained = load_policy(tmp_path / "ddp" / "final.pt", use_ema=False)
+    trained = load_policy(out / "final.pt", use_ema=False)
     assert torch.isfinite(fingerprint(trained)).all()
 
 
-def test_a_distributed_run_resumes_only_with_its_world_size(store, tmp_path):
-    torchrun(store, tmp_path / "ddp", 4, "stop_after=2")
+def test_a_distributed_run_resumes_only_with_its_world_size(store, ddp_run):
+    out, _ = ddp_run  # its latest.pt holds two ranks' sampling streams
     with pytest.raises(ValueError, match="2 rank"):
         train(
             TrainSettings(
                 store=store,
-                out_dir=str(tmp_path / "ddp"),
+                out_dir=str(out),
                 steps=4,
                 batch_size=4,
                 resume="latest",

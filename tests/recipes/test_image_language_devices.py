@@ -36,12 +36,13 @@ OBSERVED = KStarConfig.image_cpu(vision=VisionConfig(**{
 
 @pytest.fixture(scope="module")
 def stores(tmp_path_factory):
-    """Two demonstrations each of lift_ball and push_box, recorded as the policy observes."""
+    """Two lift_ball demonstrations and one of push_box (its episodes are twice as long),
+    recorded as the policy observes."""
     folder = tmp_path_factory.mktemp("image-demos")
     paths = {}
-    for task in ("lift_ball", "push_box"):
+    for task, episodes in (("lift_ball", 2), ("push_box", 1)):
         paths[task] = str(folder / f"{task}.zarr")
-        collect(paths[task], CollectionConfig.for_policy(task, 2, OBSERVED))
+        collect(paths[task], CollectionConfig.for_policy(task, episodes, OBSERVED))
     return paths
 
 

@@ -205,7 +205,10 @@ def reproduce_config(overrides: list[str]):
     return OmegaConf.merge(base, OmegaConf.from_dotlist(overrides))
 
 
-def test_reproduce_at_tiny_scale(tmp_path):
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    """One tiny main-suite run of recipes/reproduce.py: its overrides, folder and output."""
+    tmp_path = tmp_path_factory.mktemp("reproduce")
     overrides = [
         "suite=main",
         "tasks=[lift_ball]",
@@ -224,6 +227,11 @@ def test_reproduce_at_tiny_scale(tmp_path):
     printed = subprocess.run(
         command, capture_output=True, text=True, check=True, timeout=600
     ).stdout
+    return overrides, tmp_path, printed
+
+
+def test_reproduce_at_tiny_scale(reproduced):
+    overrides, tmp_path, printed = reproduced
     assert "main       kstar" in printed and "main       dp_ee" in printed
     table = (tmp_path / "out" / "results_main.md").read_text()
     assert "| kstar |" in table and "| dp_ee |" in table and "lift_ball 98.7" in table
@@ -251,8 +259,16 @@ def test_reproduce_at_tiny_scale(tmp_path):
     with pytest.raises(ValueError, match="was trained with steps=4, but this run asks for steps=5"):
         recipe.run_cell(longer, "main", variant, task, cell_overrides, 0, tmp_path / "out")
 
-    # another suite with more episodes: the main KStar cell is its "full" twin, evaluated
-    # again (not retrained); each suite writes its own table
+
+@pytest.mark.slow
+def test_another_suite_reuses_the_main_cell_and_evaluates_it_again(reproduced):
+    """With more episodes, the main KStar cell is the components suite's "full" twin,
+    evaluated again (not retrained); each suite writes its own table."""
+    overrides, tmp_path, _ = reproduced
+    results = json.loads((tmp_path / "out" / "results_main.json").read_text())
+    checkpoint = tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed0" / "final.pt"
+    trained_at = checkpoint.stat().st_mtime_ns
+    command = [sys.executable, str(ROOT / "recipes" / "reproduce.py"), *overrides]
     main_table = (tmp_path / "out" / "results_main.md").read_text()
     components = [
         {
