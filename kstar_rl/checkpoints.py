@@ -77,7 +77,13 @@ def checkpoint_stores(state: dict) -> list[str]:
 
 def load_policy(path: str | Path, use_ema: bool = True, device: str = "cpu") -> KStarDiffuser:
     """The (EMA) model of a checkpoint in eval mode on ``device`` ("auto", "cpu", "cuda:1"),
-    with the instruction features it was trained with (no text model needed for them)."""
+    with the instruction features it was trained with (no text model needed for them).
+    ``path`` may also be a pretrained folder or a Hub repository id (`kstar_rl.pretrained`;
+    it holds one set of weights, so ``use_ema`` does not apply)."""
+    if not Path(path).is_file():
+        from kstar_rl.pretrained import load_pretrained  # that module builds on this one
+
+        return load_pretrained(path, device)
     state = load_checkpoint(path)
     config = config_from_dict(json.loads(state["config"]))
     instructions = json.loads(state.get("instructions", "{}"))

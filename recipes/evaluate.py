@@ -2,6 +2,7 @@
 
     python recipes/evaluate.py checkpoint=outputs/train/run1/final.pt episodes=100 workers=2
     python recipes/evaluate.py checkpoint=... device=cuda   # the policy on a GPU, envs on CPU
+    python recipes/evaluate.py checkpoint=outputs/train/run1/pretrained   # a pretrained folder
 
 A multi-task checkpoint is evaluated on each of its training tasks in turn (or on ``task``).
 The envs render what the policy observes (its cameras, size and modalities) and carry its
@@ -30,6 +31,7 @@ from kstar_rl.data import ZarrStorage
 from kstar_rl.envs.tasks import TASKS
 from kstar_rl.evaluation import COLLECTORS, evaluate
 from kstar_rl.modules.config import SAMPLERS
+from kstar_rl.pretrained import is_pretrained_folder, pretrained_tasks
 from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, SEED, Setting, check_settings
 from kstar_rl.training import load_checkpoint, load_policy
 
@@ -56,6 +58,10 @@ def main(cfg: DictConfig) -> None:
     check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "evaluate")
     if cfg.task:
         tasks = [cfg.task]
+    elif is_pretrained_folder(cfg.checkpoint):
+        tasks = pretrained_tasks(cfg.checkpoint)
+        if not tasks:
+            raise ValueError(f"{cfg.checkpoint} records no training task: give task=<name>")
     else:
         stores = checkpoint_stores(load_checkpoint(cfg.checkpoint))
         tasks = [ZarrStorage(store).attributes["task"] for store in stores]

@@ -123,6 +123,7 @@ class KStarDiffuser(nn.Module):
         self.config = config
         self.robot = make_robot(config.robot)
         self.arms = len(self.robot.arm_names)
+        self.statistics = dict(statistics or {})  # kept for `save_pretrained`
         self._build_normalization(statistics)
         # the construction order below fixes the parameter initialisation order (seeded runs)
         observation_dim = self._build_observation_encoders()
@@ -232,6 +233,20 @@ class KStarDiffuser(nn.Module):
             )
         object.__setattr__(self, "text_encoder", text)
         return text
+
+    def save_pretrained(self, directory, push_to_hub: str | None = None):
+        """This policy as a shareable folder (config, safetensors weights, statistics, cached
+        instruction features); see `kstar_rl.pretrained`."""
+        from kstar_rl.pretrained import save_pretrained  # built on this module
+
+        return save_pretrained(self, directory, push_to_hub)
+
+    @classmethod
+    def from_pretrained(cls, source, device: str = "cpu") -> KStarDiffuser:
+        """A policy from a folder written by `save_pretrained`, or a Hub repository id."""
+        from kstar_rl.pretrained import load_pretrained  # built on this module
+
+        return load_pretrained(source, device)
 
     def instruction_feature(self, instruction: str) -> torch.Tensor:
         """The frozen CLIP feature ``[text_dim]`` of ``instruction``: computed once, then read

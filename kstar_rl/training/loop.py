@@ -45,6 +45,7 @@ from kstar_rl.distributed import (
 from kstar_rl.evaluation import evaluate
 from kstar_rl.keys import ACTION, ACTION_IS_PAD, HISTORY_IS_PAD, OBJECT_STATE, TARGET_JOINT_POS
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
+from kstar_rl.pretrained import export_pretrained
 from kstar_rl.training.settings import TrainSettings
 from kstar_rl.transforms import InstructionFeatures
 
@@ -333,7 +334,8 @@ def train(settings: TrainSettings) -> dict:
     if run.step < settings.steps:  # stopped early: resume with resume="latest"
         return result
     result["checkpoint"] = str(save(run, "final.pt"))
-    if context.is_main:
+    if context.is_main:  # the EMA policy alone, to share (`kstar_rl.pretrained`)
+        result["pretrained"] = str(export_pretrained(result["checkpoint"], run.out / "pretrained"))
         (run.out / "config.json").write_text(
             json.dumps(
                 {"settings": dataclasses.asdict(settings), "model": config_to_dict(run.config)},

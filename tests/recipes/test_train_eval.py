@@ -14,6 +14,8 @@ from omegaconf import OmegaConf
 
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate, wilson_interval
+from kstar_rl.modules import KStarDiffuser
+from kstar_rl.pretrained import pretrained_tasks
 from kstar_rl.training import TrainSettings, load_checkpoint, load_policy, train
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -69,6 +71,11 @@ def test_checkpoint_is_weights_only_and_evaluation_reports(store, tmp_path):
     result = train(settings(store, tmp_path / "t", 3))
     state = torch.load(result["checkpoint"], weights_only=True)  # no pickle needed
     assert state["step"] == 3 and json.loads(state["config"])["robot"] == "panda"
+    # the run's shareable policy: the EMA weights, and the task it was trained on
+    shared = KStarDiffuser.from_pretrained(result["pretrained"])
+    for key, value in load_policy(result["checkpoint"]).state_dict().items():
+        torch.testing.assert_close(shared.state_dict()[key], value, rtol=0, atol=0, msg=key)
+    assert pretrained_tasks(result["pretrained"]) == ["lift_ball"]
     report = evaluate(
         load_policy(result["checkpoint"]),
         "lift_ball",
@@ -153,7 +160,7 @@ def test_recipe_entry_points(store, tmp_path):
     command = [
         sys.executable,
         str(ROOT / "recipes" / "evaluate.py"),
-        f"checkpoint={out / 'final.pt'}",
+        f"checkpoint={out / 'pretrained'}",  # the run's pretrained folder: it names its task
         "episodes=1",
         "video_episodes=0",
         "progress=false",
