@@ -97,6 +97,19 @@ def action_position_bounds(tcp_bounds, statistics: dict | None) -> tuple[torch.T
     return low, high
 
 
+REDUCTIONS = ("mean", "sum", "none")
+
+
+def masked_mean(squared: torch.Tensor, valid: torch.Tensor, reduction: str) -> torch.Tensor:
+    """Mean of ``squared [B, m, D]`` over the entries where ``valid [B, m, 1]`` is 1: over the
+    whole batch ("mean"), or per sample ("none"; "sum" adds those)."""
+    width = squared.shape[-1]
+    if reduction == "mean":
+        return (squared * valid).sum() / (valid.sum().clamp(min=1) * width)
+    per_sample = (squared * valid).sum((1, 2)) / (valid.sum((1, 2)).clamp(min=1) * width)
+    return per_sample if reduction == "none" else per_sample.sum()
+
+
 class KStarDiffuser(nn.Module):
     """The KStar Diffuser network.
 
@@ -332,10 +345,21 @@ class KStarDiffuser(nn.Module):
             parts.append(pose)
         return Conditioning(torch.cat(parts, -1), joints)
 
-    def losses(self, batch: TensorDictBase, generator: torch.Generator | None = None) -> dict:
+    def losses(
+        self,
+        batch: TensorDictBase,
+        generator: torch.Generator | None = None,
+        reduction: str = "mean",
+    ) -> dict:
         """Unweighted ``diffusion_mse`` (of the noise or, with ``prediction_type="sample"``, the
         clean chunk; masked by ``action_is_pad``) and
-        ``joint_mse`` (predicted vs demonstrated joints at the target keyframes)."""
+        ``joint_mse`` (predicted vs demonstrated joints at the target keyframes).
+
+        ``reduction``: ``"mean"`` over every unpadded keyframe of the batch (a sample counts by
+        its unpadded keyframes), ``"none"`` one value per sample ``[B]`` (the mean over its own
+        unpadded keyframes; 0 for a sample that is all padding), ``"sum"`` the sum of those."""
+        if reduction not in REDUCTIONS:
+            raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
         c = self.config
         for key in (OBSERVATION, ACTION):
             if key not in batch.keys():
@@ -359,10 +383,11 @@ class KStarDiffuser(nn.Module):
         noisy, noise, step = self.diffusion.add_noise(clean, generator)
         conditioning = self.condition(batch.get(OBSERVATION))
         predicted = self.denoiser(noisy, step, conditioning.features)
-        count = valid.sum().clamp(min=1)
         objective = self.diffusion.target(clean, noise)
-        diffusion_mse = ((predicted - objective).square() * valid).sum() / (count * clean.shape[-1])
-        joint_mse = torch.zeros((), device=action.device)
+        diffusion_mse = masked_mean((predicted - objective).square(), valid, reduction)
+        joint_mse = torch.zeros(
+            () if reduction != "none" else action.shape[:1], device=action.device
+        )
         if conditioning.joints is not None:
             if TARGET_JOINT_POS not in batch.keys():
                 raise KeyError("the kinematic module needs 'target_joint_pos' in the batch")
@@ -372,8 +397,7 @@ class KStarDiffuser(nn.Module):
                     f"'target_joint_pos' must be [B, {c.chunk}, {self.robot.n_joints}], "
                     f"got {list(target.shape)}"
                 )
-            squared = (conditioning.joints - target).square() * valid
-            joint_mse = squared.sum() / (count * self.robot.n_joints)
+            joint_mse = masked_mean((conditioning.joints - target).square(), valid, reduction)
         return {"diffusion_mse": diffusion_mse, "joint_mse": joint_mse}
 
     @torch.inference_mode()

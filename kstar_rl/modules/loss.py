@@ -10,7 +10,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives.common import LossModule
 
 from kstar_rl.keys import ACTION, ACTION_IS_PAD, OBSERVATION, TARGET_JOINT_POS
-from kstar_rl.modules.kstar import KStarDiffuser
+from kstar_rl.modules.kstar import REDUCTIONS, KStarDiffuser
 
 
 class KStarDiffuserLoss(LossModule):
@@ -29,6 +29,10 @@ class KStarDiffuserLoss(LossModule):
     Args:
         model: the `KStarDiffuser`.
         loss_lambda: lambda (default: ``model.config.loss_lambda``, the paper's 0.9).
+        reduction: ``"mean"`` (default: over every unpadded keyframe of the batch), ``"sum"``
+            or ``"none"`` (one value per sample, ``[B]``), as TorchRL's losses take it.
+
+    ``select_out_keys("loss_diffusion", ...)`` keeps only some outputs, as for TorchRL's losses.
 
     Examples:
         >>> import torch
@@ -70,12 +74,19 @@ class KStarDiffuserLoss(LossModule):
 
     default_keys = _AcceptedKeys
 
-    def __init__(self, model: KStarDiffuser, loss_lambda: float | None = None):
+    def __init__(
+        self, model: KStarDiffuser, loss_lambda: float | None = None, reduction: str = "mean"
+    ):
         super().__init__()
+        # a plain attribute: TorchRL's select_out_keys assigns it
+        self.out_keys = ["loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse"]
         self.model = model
         self.loss_lambda = model.config.loss_lambda if loss_lambda is None else float(loss_lambda)
         if not 0.0 <= self.loss_lambda <= 1.0:
             raise ValueError(f"loss_lambda must be in [0, 1], got {self.loss_lambda}")
+        if reduction not in REDUCTIONS:
+            raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
+        self.reduction = reduction
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         pass
@@ -84,10 +95,6 @@ class KStarDiffuserLoss(LossModule):
     def in_keys(self):
         keys = self.tensor_keys
         return [keys.observation, keys.action, keys.action_is_pad, keys.target_joint_pos]
-
-    @property
-    def out_keys(self):
-        return ["loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse"]
 
     def forward(self, tensordict: TensorDictBase, generator: torch.Generator | None = None):
         keys = self.tensor_keys
@@ -104,7 +111,7 @@ class KStarDiffuserLoss(LossModule):
         ):
             if key in tensordict.keys(include_nested=True):
                 batch.set(name, tensordict.get(key))
-        losses = self.model.losses(batch, generator)
+        losses = self.model.losses(batch, generator, self.reduction)
         return TensorDict(
             {
                 "loss_diffusion": self.loss_lambda * losses["diffusion_mse"],

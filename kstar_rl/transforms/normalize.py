@@ -14,6 +14,7 @@ from collections.abc import Mapping, Sequence
 
 import torch
 from tensordict import NestedKey
+from torchrl.data import Bounded, Composite, TensorSpec
 from torchrl.envs.transforms import Transform
 
 from kstar_rl.keys import OBSERVATION
@@ -119,5 +120,37 @@ class MinMaxNormalize(Transform):
                 tensordict.set(key, self.denormalize(key, tensordict.get(key)))
         return tensordict
 
-    def transform_observation_spec(self, observation_spec):
-        return observation_spec  # same shapes and dtypes; values now in [-1, 1]
+    def normalized_spec(self, key: NestedKey, spec: TensorSpec) -> TensorSpec:
+        """``spec`` as the normalised values fill it: a `Bounded` spec's bounds go through the
+        same map (so data inside the env's bounds but outside the statistics is still inside);
+        any other spec (unbounded, infinite bounds) keeps its shape and dtype as it is."""
+        if not isinstance(spec, Bounded):
+            return spec
+        low, high = spec.space.low, spec.space.high
+        if not (torch.isfinite(low).all() and torch.isfinite(high).all()):
+            return spec
+        return Bounded(
+            low=self.normalize(key, low),
+            high=self.normalize(key, high),
+            shape=spec.shape,
+            dtype=spec.dtype,
+            device=spec.device,
+        )
+
+    def _transform_keys(self, specs: Composite, keys: Sequence[NestedKey]) -> Composite:
+        for key in keys:
+            if key in specs.keys(include_nested=True, leaves_only=True):
+                specs[key] = self.normalized_spec(key, specs[key])
+        return specs
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        """Normalised observations: their bounds mapped (`normalized_spec`)."""
+        return self._transform_keys(observation_spec, self.in_keys)
+
+    def transform_action_spec(self, action_spec: Composite) -> Composite:
+        """The action a policy writes is in normalised units (the inverse maps it back to the
+        env's), so the spec seen from outside is the env's mapped forward."""
+        return self._transform_keys(action_spec, self.in_keys_inv)
+
+    def transform_state_spec(self, state_spec: Composite) -> Composite:
+        return self._transform_keys(state_spec, self.in_keys_inv)

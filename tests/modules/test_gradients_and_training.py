@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from torch import nn
 
@@ -137,3 +138,30 @@ def test_overfits_a_tiny_dataset_and_samples_approach_the_targets():
     assert (predicted[..., 7].round() == target[..., 7]).float().mean() >= 0.75  # chance: 0.5
     joint_error = (out["predicted_joint_pos"] - batch["target_joint_pos"]).abs().mean()
     assert joint_error < 0.05, joint_error
+
+
+def test_loss_reductions_and_selected_out_keys():
+    """TorchRL's loss conventions: ``reduction`` ("none" per sample, "sum", "mean" weighted by
+    unpadded keyframes) and ``select_out_keys``."""
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu(denoiser_hidden=32, state_hidden=32, fusion_hidden=32))
+    batch = policy_batch(batch=4, chunk=2)
+    batch["action_is_pad"][0, 1] = True  # sample 0 has one unpadded keyframe, the others two
+    values = {
+        reduction: KStarDiffuserLoss(model, reduction=reduction)(
+            batch, generator=torch.Generator().manual_seed(0)
+        )
+        for reduction in ("none", "sum", "mean")
+    }
+    for key in ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse"):
+        per_sample, total, mean = (values[r][key] for r in ("none", "sum", "mean"))
+        assert per_sample.shape == (4,) and total.shape == mean.shape == ()
+        torch.testing.assert_close(total, per_sample.sum())
+        weights = torch.tensor([1.0, 2.0, 2.0, 2.0])  # unpadded keyframes per sample
+        torch.testing.assert_close(mean, (per_sample * weights).sum() / weights.sum())
+    with pytest.raises(ValueError, match="reduction must be one of"):
+        KStarDiffuserLoss(model, reduction="avg")
+    selected = KStarDiffuserLoss(model).select_out_keys("loss_diffusion", "loss_kinematic")
+    assert selected.out_keys == ["loss_diffusion", "loss_kinematic"]
+    out = selected(batch)
+    assert set(out.keys()) == {"loss_diffusion", "loss_kinematic"}

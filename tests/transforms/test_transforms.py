@@ -159,3 +159,31 @@ def reachable_action_flat(td: TensorDict) -> torch.Tensor:
     pose = td["observation", "tcp_pose"].clone()
     pose[..., 2] -= 0.05
     return torch.cat([pose, torch.ones(*pose.shape[:-1], 1)], -1).flatten(-2)
+
+
+def test_normalized_env_specs_hold_what_the_env_returns_and_takes():
+    """An env with Bounded keys (the gripper observation, the action): with the transform the
+    specs are in normalised units, so TorchRL's own check passes and a random action drawn from
+    the outer spec reaches the env inside its bounds."""
+    env = make_env("lift_ball", max_episode_steps=3)
+    action_spec = env.full_action_spec["action"]
+    low, high = action_spec.space.low, action_spec.space.high
+    middle, half = (low + high) / 2, (high - low) / 4  # statistics narrower than the bounds
+    normalize = MinMaxNormalize(
+        {
+            ("observation", "gripper"): (torch.full((2,), 0.2), torch.full((2,), 0.8)),
+            "action": (middle - half, middle + half),
+        },
+        in_keys=[("observation", "gripper")],
+        in_keys_inv=["action"],
+    )
+    normalized = TransformedEnv(env, normalize)
+    gripper = normalized.observation_spec["observation", "gripper"]
+    torch.testing.assert_close(gripper.space.low, torch.full((2,), -1 - 2 / 3))
+    torch.testing.assert_close(gripper.space.high, torch.full((2,), 1 + 2 / 3))
+    outer = normalized.full_action_spec["action"]
+    torch.testing.assert_close(outer.space.low, torch.full((16,), -2.0))
+    torch.testing.assert_close(outer.space.high, torch.full((16,), 2.0))
+    check_env_specs(normalized, seed=0)
+    step = normalized.rand_step(normalized.reset(seed=0))
+    assert env.full_action_spec["action"].is_in(normalize.denormalize("action", step["action"]))
