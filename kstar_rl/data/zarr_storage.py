@@ -27,9 +27,11 @@ Example (an in-memory store; a collected one is opened by its path, e.g.
 
 from __future__ import annotations
 
+import json
 import os
 import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -55,6 +57,7 @@ from kstar_rl.keys import GRIPPER_COMMAND, IMAGE_MODALITIES, JOINT_POS, JOINT_VE
 MODES = ("r", "a", "w")
 DEFAULT_CACHE_BYTES = 256 << 20
 META_CHUNK = 4096
+DUMP_FILE = "zarr_storage.json"  # what `ZarrStorage.dumps` writes
 # the dense keys keyframe discovery reads (an episode without them needs explicit keyframes)
 KEYFRAME_KEYS = (JOINT_VEL, JOINT_POS, GRIPPER_COMMAND)
 
@@ -662,7 +665,7 @@ class ZarrStorage(Storage):
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         """Check the store still holds what the checkpointed storage saw."""
-        if state_dict.get("store") != self.store_path:
+        if _location(state_dict.get("store")) != _location(self.store_path):
             raise StoreError(
                 f"state_dict is for store {state_dict.get('store')!r}, not {self.store_path!r}"
             )
@@ -671,6 +674,21 @@ class ZarrStorage(Storage):
             raise StoreError(
                 f"the checkpoint saw {episodes} episodes, {self.store_path!r} has {self.n_episodes}"
             )
+
+    def dumps(self, path) -> None:
+        """``ReplayBuffer.dumps``: record which store, and how much of it, this buffer read
+        (``<path>/zarr_storage.json``); the data itself stays in the store."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        (path / DUMP_FILE).write_text(json.dumps(self.state_dict(), indent=1))
+
+    def loads(self, path) -> None:
+        """``ReplayBuffer.loads``: refuse a dump of another store, or of more episodes than
+        this store holds (`load_state_dict`), naming both."""
+        dump = Path(path) / DUMP_FILE
+        if not dump.is_file():
+            raise StoreError(f"{dump} is missing: {path} is not a dump of a ZarrStorage buffer")
+        self.load_state_dict(json.loads(dump.read_text()))
 
     def _empty(self) -> None:
         """Delete every episode (``ReplayBuffer.empty()``); only in a writable mode."""
@@ -700,6 +718,13 @@ class ZarrStorage(Storage):
             f"{type(self).__name__}({self.store_path!r}, mode={self.mode!r}, episodes="
             f"{self.n_episodes}, frames={len(self)}, cache={self.cache})"
         )
+
+
+def _location(store) -> str | None:
+    """A store's path made comparable: local paths absolute, URLs as they are."""
+    if store is None or "://" in str(store):
+        return store
+    return os.path.abspath(store)
 
 
 def _is_integer_tensor(index) -> bool:

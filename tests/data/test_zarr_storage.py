@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import pickle
+import shutil
 
 import numpy as np
 import pytest
@@ -335,3 +337,32 @@ def test_keyframes_are_recomputable_and_rewrites_survive_interruption(store_path
     ZarrStorage(store_path, mode="a")  # redoes it
     repaired = ZarrStorage(store_path)
     np.testing.assert_array_equal(repaired.keyframes(1), expected[1] + 40)
+
+
+def test_a_replay_buffer_dump_loads_into_its_own_store_and_refuses_another(tmp_path):
+    """``ReplayBuffer.dumps`` records the store (the data stays in it); ``loads`` into a buffer
+    over another store, or over a store with fewer episodes, is refused by name."""
+    from kstar_rl.data import keyframe_replay_buffer
+
+    stores = {}
+    for name, episodes in (("a", 2), ("b", 1)):
+        stores[name] = str(tmp_path / f"{name}.zarr")
+        rng = np.random.default_rng(0)
+        _write(stores[name], [synthetic_episode(rng, 12) for _ in range(episodes)])
+    keys = ("joint_pos", "gripper", "tcp_pose")  # what the synthetic episodes record
+    buffer = keyframe_replay_buffer(stores["a"], batch_size=4, observation_keys=keys)
+    buffer.sample()
+    buffer.dumps(tmp_path / "dump")
+    saved = json.loads((tmp_path / "dump" / "storage" / "zarr_storage.json").read_text())
+    assert saved == {"store": stores["a"], "episodes": 2, "frames": 24}
+    keyframe_replay_buffer(stores["a"], observation_keys=keys).loads(
+        tmp_path / "dump"
+    )  # its own store
+    with pytest.raises(StoreError, match=r"state_dict is for store .*a\.zarr.*, not .*b\.zarr"):
+        keyframe_replay_buffer(stores["b"], observation_keys=keys).loads(tmp_path / "dump")
+    shrunk = tmp_path / "shrunk"
+    shutil.copytree(tmp_path / "dump", shrunk)
+    saved["store"], saved["episodes"] = stores["b"], 2
+    (shrunk / "storage" / "zarr_storage.json").write_text(json.dumps(saved))
+    with pytest.raises(StoreError, match="the checkpoint saw 2 episodes"):
+        keyframe_replay_buffer(stores["b"], observation_keys=keys).loads(shrunk)
