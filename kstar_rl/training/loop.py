@@ -197,6 +197,8 @@ def train_step(run: Run, batch) -> dict:
         raise FloatingPointError(f"loss is {value} at step {run.step}: stopping before it spreads")
     run.optimizer.zero_grad()
     total.backward()
+    if run.settings.grad_clip_norm is not None:
+        torch.nn.utils.clip_grad_norm_(run.model.parameters(), run.settings.grad_clip_norm)
     run.optimizer.step()
     run.schedule.step()
     run.ema.update_parameters(run.model)

@@ -61,6 +61,7 @@ class TrainSettings:
     weight_decay: float | None = None
     warmup_steps: int | None = None
     ema_decay: float | None = None
+    grad_clip_norm: float | None = None  # clip the gradients' total norm to this (None: off)
     seed: int = 0
     device: str = "auto"  # auto, cpu, cuda, cuda:N
     precision: str = "fp32"  # fp32, or bf16 autocast
@@ -98,6 +99,11 @@ class TrainSettings:
                 raise ValueError(f"{name} must be a number, got {value!r}")
             if not math.isfinite(value) or value < 0 or (positive and value == 0):
                 raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value}")
+        clip = self.grad_clip_norm
+        if clip is not None and (
+            isinstance(clip, bool) or not isinstance(clip, int | float) or not clip > 0
+        ):
+            raise ValueError(f"grad_clip_norm must be a number > 0 or null, got {clip!r}")
         if not isinstance(self.ema_decay, int | float) or not 0.0 <= self.ema_decay < 1.0:
             raise ValueError(f"ema_decay must be in [0, 1), got {self.ema_decay!r}")
         if self.precision not in PRECISIONS:

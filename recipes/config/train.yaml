@@ -14,6 +14,7 @@ lr: null
 weight_decay: null
 warmup_steps: null
 ema_decay: null
+grad_clip_norm: null  # clip the gradients' total norm (LeRobot's diffusion policy uses 10); null: off
 seed: 0
 device: auto          # auto (a GPU when there is one), cpu, cuda, cuda:N
 precision: fp32       # fp32, or bf16 autocast

@@ -16,7 +16,14 @@ from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate, wilson_interval
 from kstar_rl.modules import KStarDiffuser
 from kstar_rl.pretrained import pretrained_tasks
-from kstar_rl.training import TrainSettings, load_checkpoint, load_policy, train
+from kstar_rl.training import (
+    TrainSettings,
+    build_run,
+    load_checkpoint,
+    load_policy,
+    train,
+    train_step,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = {
@@ -65,6 +72,20 @@ def test_resume_continues_the_same_loss_curve(store, tmp_path):
     assert straight["losses"][-1][1] < straight["losses"][0][1] * 1.5  # finite, not diverging
     csv = list((tmp_path / "a" / "logs").rglob("loss_diffusion.csv"))
     assert csv and len(csv[0].read_text().splitlines()) >= 3
+
+
+def test_gradient_clipping_bounds_the_gradients_norm(store, tmp_path):
+    def gradient_norm(clip):
+        torch.manual_seed(0)
+        run = build_run(settings(store, tmp_path / str(clip), 1, grad_clip_norm=clip))
+        torch.manual_seed(0)
+        train_step(run, run.buffer.sample())
+        grads = [p.grad for p in run.model.parameters() if p.grad is not None]
+        return torch.linalg.vector_norm(torch.stack([g.norm() for g in grads])).item()
+
+    free = gradient_norm(None)
+    assert free > 0.1
+    assert gradient_norm(free / 10) == pytest.approx(free / 10, rel=1e-4)
 
 
 def test_checkpoint_is_weights_only_and_evaluation_reports(store, tmp_path):
