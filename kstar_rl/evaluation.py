@@ -28,7 +28,7 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.collectors import Collector, MultiSyncCollector
-from torchrl.envs import ParallelEnv, TransformedEnv
+from torchrl.envs import InitTracker, ParallelEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from kstar_rl.devices import resolve_device
@@ -225,7 +225,7 @@ def _worker_env(
     wrappers += [partial(SeedSchedule, seeds=seeds), partial(EpisodeErrors, log=log)]
     if film:
         wrappers.append(partial(FilmEpisodes, seeds=film, out_dir=out_dir, prefix=task))
-    return policy_env(
+    env = policy_env(
         task,
         history,
         render=bool(film),
@@ -234,6 +234,8 @@ def _worker_env(
         instruction_features=instruction_features,
         task_options=task_options,
     )
+    env.append_transform(InitTracker())  # marks episode starts for a chunk-executing actor
+    return env
 
 
 class FailSafeActor(TensorDictModuleBase):
@@ -351,6 +353,7 @@ def evaluate(
     task_options: dict | None = None,
     ik_posture: bool = False,
     device: str | torch.device | None = None,
+    n_execute: int = 1,
 ) -> EvaluationReport:
     """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
     through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
@@ -358,6 +361,8 @@ def evaluate(
     ``task_options`` go to the task's constructor (`make_task`). ``ik_posture``: the
     controller's IK is seeded and softly pulled toward the joint head's predicted angles
     (`IKPostureInAction`; no effect for a policy without the kinematic module).
+    ``n_execute``: keyframes of each predicted chunk executed before sampling again
+    (`KStarActor`; 1 replans at every keyframe).
 
     The envs render what the policy observes (``model.config.observation``: its cameras, at
     its image size and modalities) and, with language on, carry the feature of ``task``'s
@@ -386,7 +391,13 @@ def evaluate(
     env_fns = _worker_env_fns(
         model, task, wanted, filmed, workers, scratch, log, task_options, ik_posture
     )
-    policy = KStarActor(model.eval(), steps=steps, sampler=sampler, posture_in_action=ik_posture)
+    policy = KStarActor(
+        model.eval(),
+        steps=steps,
+        sampler=sampler,
+        posture_in_action=ik_posture,
+        n_execute=n_execute,
+    )
     ledger = _EpisodeLedger(set(wanted))
     _collect_until_done(
         make_collector(FailSafeActor(policy, log), env_fns, collector), ledger, progress

@@ -41,6 +41,7 @@ SELF_COLLISION = "self_collision"
 TABLE_COLLISION = "table_collision"
 EPISODE_SEED = "episode_seed"
 EPISODE_ERROR = "episode_error"
+IS_INIT = "is_init"  # TorchRL's InitTracker entry: True at an episode's first step
 TASK_STAGE = "task_stage"  # the highest stage of a staged benchmark reached (gym-aloha's reward)
 
 # the policy's low-dimensional state keys; the dense keys a store records every frame

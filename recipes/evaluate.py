@@ -45,6 +45,7 @@ SETTINGS = {
     "steps": Setting(int, minimum=1, nullable=True),
     "sampler": Setting(str, choices=sorted(SAMPLERS), nullable=True),
     "ik_posture": FLAG,
+    "n_execute": COUNT,
     "video_episodes": Setting(int, minimum=0),
     "ema": FLAG,
     "workers": COUNT,
@@ -90,6 +91,7 @@ def evaluate_task(cfg: DictConfig, model, task: str) -> None:
             sampler=cfg.sampler,
             task_options=OmegaConf.to_container(cfg.task_options),
             ik_posture=cfg.ik_posture,
+            n_execute=cfg.n_execute,
         )
     print(report.table())
     print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")

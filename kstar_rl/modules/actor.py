@@ -8,6 +8,11 @@ position, (w, x, y, z) quaternion, gripper, unnormalised: what the env takes), t
 ``action_chunk`` ``[*batch, m, 8 * arms]`` and, with the kinematic module,
 ``predicted_joint_pos`` ``[*batch, m, n_joints]`` (usable as the IK posture seed).
 
+With ``n_execute=k > 1`` the actor executes the first ``k`` keyframes of each predicted chunk
+before it samples again (per env row; a row whose ``is_init`` entry is set, from TorchRL's
+`InitTracker`, starts a new plan), so "predicting" a chunk and "executing" it can be told apart
+in the chunk ablation; ``n_execute=1`` (default) replans at every keyframe.
+
 Sampling starts from Gaussian noise. Under ``set_exploration_type(DETERMINISTIC)`` (or
 ``MODE``) every row's noise comes from its own generator seeded with ``seed`` at every call, so
 the same observation gives the same action, in a batch or alone: an evaluation over several
@@ -22,7 +27,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-from kstar_rl.keys import ACTION, OBSERVATION
+from kstar_rl.keys import ACTION, IS_INIT, OBSERVATION
 from kstar_rl.modules.kstar import KStarDiffuser
 
 DETERMINISTIC_TYPES = (ExplorationType.DETERMINISTIC, ExplorationType.MODE)
@@ -35,6 +40,7 @@ class KStarActor(TensorDictModuleBase):
     seed: the noise seed of deterministic sampling.
     posture_in_action: append the joint head's angles for the next keyframe to ``action``
         (NaN without the kinematic module), for envs wrapped in `IKPostureInAction`.
+    n_execute: keyframes of a chunk executed before sampling again (1 to the chunk length).
     """
 
     def __init__(
@@ -44,15 +50,65 @@ class KStarActor(TensorDictModuleBase):
         sampler: str | None = None,
         seed: int = 0,
         posture_in_action: bool = False,
+        n_execute: int = 1,
     ):
         super().__init__()
+        chunk = model.config.chunk
+        if isinstance(n_execute, bool) or not isinstance(n_execute, int):
+            raise ValueError(f"n_execute must be an integer, got {n_execute!r}")
+        if not 1 <= n_execute <= chunk:
+            raise ValueError(f"n_execute must be in 1..{chunk} (the chunk), got {n_execute}")
         self.model = model
         self.steps, self.sampler, self.seed = steps, sampler, seed
         self.posture_in_action = posture_in_action
-        self.in_keys = model.observation.nested_keys()
+        self.n_execute = n_execute
+        self.reset_plans()
+        self.in_keys = model.observation.nested_keys() + ([IS_INIT] if n_execute > 1 else [])
         self.out_keys = [ACTION, "action_chunk"]
         if model.config.use_kinematics:
             self.out_keys.append("predicted_joint_pos")
+
+    def reset_plans(self) -> None:
+        """Forget the chunks being executed: every row samples at its next call."""
+        self._chunk: torch.Tensor | None = None  # [rows, m, A] the plans being executed
+        self._joints: torch.Tensor | None = None
+        self._next = torch.zeros(0, dtype=torch.long)  # [rows] the keyframe each executes next
+
+    def _sample(self, flat: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
+        generators = None
+        if exploration_type() in DETERMINISTIC_TYPES:
+            device = flat.device
+            generators = [torch.Generator(device).manual_seed(self.seed) for _ in range(len(flat))]
+        return self.model.sample(flat, self.steps, self.sampler, generators)
+
+    def _plan(self, tensordict: TensorDictBase, flat: TensorDictBase, home) -> torch.Tensor:
+        """Sample new chunks for the rows that need one; -> [rows] keyframe index to execute."""
+        rows = flat.shape[0]
+        if self.n_execute == 1 or self._chunk is None or self._chunk.shape[0] != rows:
+            if self.n_execute > 1 and IS_INIT not in tensordict.keys():
+                raise KeyError(
+                    f"n_execute={self.n_execute} needs {IS_INIT!r} to know where episodes start "
+                    "(append torchrl's InitTracker() to the env)"
+                )
+            need = torch.ones(rows, dtype=torch.bool)
+        else:
+            started = tensordict.get(IS_INIT).reshape(rows).cpu()
+            need = started | (self._next >= self.n_execute)
+        if need.all():
+            chunk, joints = self._sample(flat)
+            self._chunk = chunk.to(home)
+            self._joints = None if joints is None else joints.to(home)
+            self._next = torch.zeros(rows, dtype=torch.long)
+        elif need.any():
+            index = need.nonzero().squeeze(-1)
+            chunk, joints = self._sample(flat[index.to(flat.device)])
+            self._chunk[index] = chunk.to(home)
+            if joints is not None:
+                self._joints[index] = joints.to(home)
+            self._next[index] = 0
+        step = self._next.clone()
+        self._next += 1
+        return step
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch = tensordict.batch_size
@@ -60,23 +116,18 @@ class KStarActor(TensorDictModuleBase):
         flat = observation.reshape(-1) if len(batch) else observation.unsqueeze(0)
         device = next(self.model.parameters()).device
         home = tensordict.device or torch.device("cpu")  # the actions go back where obs were
-        flat = flat.to(device)
-        generators = None
-        if exploration_type() in DETERMINISTIC_TYPES:
-            rows = flat.shape[0]
-            generators = [torch.Generator(device).manual_seed(self.seed) for _ in range(rows)]
-        chunk, joints = self.model.sample(flat, self.steps, self.sampler, generators)
-        chunk = chunk.to(home).reshape(*batch, *chunk.shape[1:])
-        joints = None if joints is None else joints.to(home)
+        step = self._plan(tensordict, flat.to(device), home)
+        rows = torch.arange(len(step))
+        chunk = self._chunk.reshape(*batch, *self._chunk.shape[1:])
         tensordict.set("action_chunk", chunk)
-        action = chunk[..., 0, :]
+        action = self._chunk[rows, step].reshape(*batch, -1)
+        joints = self._joints
         if joints is not None:
-            joints = joints.reshape(*batch, *joints.shape[1:])
-            tensordict.set("predicted_joint_pos", joints)
+            tensordict.set("predicted_joint_pos", joints.reshape(*batch, *joints.shape[1:]))
         if self.posture_in_action:
             n_joints = self.model.robot.n_joints
             posture = (
-                joints[..., 0, :]
+                joints[rows, step].reshape(*batch, n_joints)
                 if joints is not None
                 else action.new_full((*batch, n_joints), float("nan"))
             )

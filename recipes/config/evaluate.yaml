@@ -7,6 +7,7 @@ episodes: 20
 first_seed: 100000
 steps: null           # sampling steps (default: the model's config)
 sampler: null         # ddpm or ddim (default: the model's config)
+n_execute: 1          # keyframes of each predicted chunk executed before sampling again
 ik_posture: false     # seed the controller's IK with the joint head's predicted angles
 video_episodes: 2
 ema: true

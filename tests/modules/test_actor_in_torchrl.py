@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from torchrl.collectors import Collector
+from torchrl.envs import InitTracker
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from kstar_rl.evaluation import policy_env
@@ -39,3 +41,33 @@ def test_rollout_and_collector():
         collector.shutdown()
     assert batch["action_chunk"].shape == (2, 2, 16)
     assert "success" in batch["next"].keys()
+
+
+def test_executing_two_keyframes_of_a_chunk_samples_half_as_often():
+    """``n_execute=2``: the second keyframe of each chunk is executed before sampling again,
+    and an episode start (``is_init``) begins a new plan."""
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu(chunk=3)).eval()
+    actor = KStarActor(model, n_execute=2)
+    calls = []
+    original = model.sample
+    model.sample = lambda observation, *a: (
+        calls.append(len(observation)) or original(observation, *a)
+    )
+    env = policy_env("lift_ball", history=2, max_episode_steps=3)
+    env.append_transform(InitTracker())
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(3, actor)  # 3 keyframes: plan, execute its 2nd, plan again
+    assert calls == [1, 1]
+    chunks = rollout["action_chunk"]
+    assert torch.equal(chunks[0], chunks[1]) and not torch.equal(chunks[1], chunks[2])
+    assert torch.equal(rollout["action"][0], chunks[0, 0])
+    assert torch.equal(rollout["action"][1], chunks[0, 1])  # the plan's second keyframe
+    assert torch.equal(rollout["action"][2], chunks[2, 0])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        env.rollout(1, actor, auto_reset=True)  # a reset: is_init starts a new plan
+    assert calls == [1, 1, 1]
+    with pytest.raises(KeyError, match="needs 'is_init'"):
+        KStarActor(model, n_execute=2)(policy_env("lift_ball", history=2).reset(seed=0))
+    with pytest.raises(ValueError, match=r"n_execute must be in 1\.\.3"):
+        KStarActor(model, n_execute=4)
