@@ -31,6 +31,8 @@ def keyframe_replay_buffer(
     shard: tuple[int, int] = (0, 1),
     action_source: str = "command",
     anchor_last: bool = False,
+    held_out: tuple[int, ...] = (),
+    only: tuple[int, ...] | None = None,
 ) -> TensorDictReplayBuffer:
     """A replay buffer whose ``sample()`` is a batch of keyframe windows.
 
@@ -40,7 +42,8 @@ def keyframe_replay_buffer(
     ``shard=(rank, world_size)`` samples only that rank's episodes (`KeyframeWindowSampler`).
     ``action_source``: ``"command"`` (the keyframes the expert sent) or ``"measured"`` (the TCP
     poses reached), see `kstar_rl.data.windows`. ``anchor_last``: the last keyframe of each
-    episode is an anchor too, whose targets hold it (`KeyframeWindowSampler`).
+    episode is an anchor too, whose targets hold it (`KeyframeWindowSampler`). ``held_out``:
+    episode indices never sampled; ``only``: sample just these (a validation split).
     """
     if not isinstance(storage, ZarrStorage):
         storage = ZarrStorage(storage, mode="r", cache=cache)
@@ -53,6 +56,8 @@ def keyframe_replay_buffer(
             shard,
             COMMAND_LAG if action_source == "command" else None,
             anchor_last=anchor_last,
+            held_out=held_out,
+            only=only,
         ),
         writer=writer,
         transform=Compose(

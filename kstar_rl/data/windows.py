@@ -30,6 +30,7 @@ that replays reached poses pushes with no force).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -68,6 +69,8 @@ class KeyframeWindowSampler(Sampler):
             reads the commanded action.
         anchor_last: also anchor at each episode's last keyframe, with every target that
             keyframe (``action_is_pad`` False: holding is what the demonstration does there).
+        held_out: episode indices never sampled (a validation split's episodes).
+        only: when given, sample only these episode indices (the validation split itself).
 
     The storage needs ``n_episodes``, ``episode_bounds(e)``, ``keyframes(e)`` and ``revision``
     (a `ZarrStorage` has them). The window table is rebuilt when the revision changes.
@@ -80,6 +83,8 @@ class KeyframeWindowSampler(Sampler):
         shard: tuple[int, int] = (0, 1),
         command_lag: int | None = COMMAND_LAG,
         anchor_last: bool = False,
+        held_out: Sequence[int] = (),
+        only: Sequence[int] | None = None,
     ):
         super().__init__()
         if history < 0 or chunk < 1:
@@ -93,6 +98,8 @@ class KeyframeWindowSampler(Sampler):
         self.shard = (index, count)
         self.command_lag = command_lag
         self.anchor_last = bool(anchor_last)
+        self.held_out = frozenset(int(e) for e in held_out)
+        self.only = None if only is None else frozenset(int(e) for e in only)
         self._table: tuple | None = None
         self._table_key: tuple | None = None
 
@@ -140,10 +147,14 @@ class KeyframeWindowSampler(Sampler):
             torch.as_tensor(np.stack(action_pad)),
         )
 
-    def episodes(self, storage) -> range:
-        """The episodes this sampler draws from (its shard)."""
+    def episodes(self, storage) -> list[int]:
+        """The episodes this sampler draws from: its shard, less ``held_out``, within ``only``."""
         index, count = self.shard
-        return range(index, storage.n_episodes, count)
+        return [
+            e
+            for e in range(index, storage.n_episodes, count)
+            if e not in self.held_out and (self.only is None or e in self.only)
+        ]
 
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         rows, history_pad, action_pad = self.windows(storage)

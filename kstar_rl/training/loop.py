@@ -18,8 +18,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import torch
 from diffusers.optimization import get_cosine_schedule_with_warmup
+from tensordict import TensorDictBase
 from torch.nn.parallel import DistributedDataParallel
 from torchrl.record.loggers import get_logger
 from tqdm import tqdm
@@ -76,6 +78,9 @@ class Run:
     losses: list = field(default_factory=list)
     evaluations: list = field(default_factory=list)
     agree: bool = True
+    validation: TensorDictBase | None = None  # the fixed batch of held-out windows
+    validation_losses: list = field(default_factory=list)  # (step, diffusion, kinematic)
+    best_success: float = -1.0  # the best evaluation so far (best.pt holds its weights)
 
 
 def open_stores(settings: TrainSettings) -> tuple[list[ZarrStorage], str, int]:
@@ -143,25 +148,64 @@ def build_run(settings: TrainSettings) -> Run:
         model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay
     )
     schedule = get_cosine_schedule_with_warmup(optimizer, settings.warmup_steps, settings.steps)
-    buffers = [
-        keyframe_replay_buffer(
-            storage,
-            batch_size=settings.batch_size,
-            history=config.history,
-            chunk=config.chunk,
-            observation_keys=config.observation.low_dim_keys,
-            transforms=transforms,
-            shard=(context.rank, context.world_size),
-            action_source=settings.action_source,
-            anchor_last=settings.anchor_last,
-        )
-        for storage, transforms in zip(stores, per_store, strict=True)
-    ]
-    buffer = MixedReplayBuffer(buffers, settings.batch_size, batch_keys(config))
-    return Run(
+    held_out = [validation_split(s, settings.validation_episodes) for s in stores]
+
+    def buffers(split: str) -> MixedReplayBuffer:
+        """The training windows (the held-out episodes left out) or the held-out ones."""
+        made = [
+            keyframe_replay_buffer(
+                storage,
+                batch_size=settings.batch_size,
+                history=config.history,
+                chunk=config.chunk,
+                observation_keys=config.observation.low_dim_keys,
+                transforms=transforms,
+                shard=(context.rank, context.world_size) if split == "train" else (0, 1),
+                action_source=settings.action_source,
+                anchor_last=settings.anchor_last,
+                held_out=episodes if split == "train" else (),
+                only=episodes if split == "validation" else None,
+            )
+            for storage, transforms, episodes in zip(stores, per_store, held_out, strict=True)
+        ]
+        return MixedReplayBuffer(made, settings.batch_size, batch_keys(config))
+
+    run = Run(
         settings, context, device, out, stores, tasks, config, statistics, model, trainer,
-        ema, optimizer, schedule, buffer,
+        ema, optimizer, schedule, buffers("train"),
     )  # fmt: skip
+    if settings.validation_episodes:
+        with torch.random.fork_rng():  # one fixed batch; the training streams are untouched
+            torch.manual_seed(settings.seed)
+            run.validation = buffers("validation").sample().to(device)
+    return run
+
+
+def validation_split(storage: ZarrStorage, count: int) -> tuple[int, ...]:
+    """The indices of ``storage``'s ``count`` episodes with the highest seeds (held out)."""
+    if count == 0:
+        return ()
+    if count >= storage.n_episodes:
+        raise ValueError(
+            f"validation_episodes={count} would hold out all {storage.n_episodes} episodes of "
+            f"{storage.store_path}: keep at least one for training"
+        )
+    order = np.argsort(storage.episode_seeds, kind="stable")
+    return tuple(sorted(int(e) for e in order[-count:]))
+
+
+@torch.no_grad()
+def validation_losses(run: Run) -> tuple[float, float]:
+    """The training loss terms on the fixed held-out batch, with fixed diffusion noise."""
+    generator = torch.Generator(run.device).manual_seed(run.settings.seed)
+    devices = [run.device] if run.device.type == "cuda" else []
+    run.model.eval()  # no augmentation, no running statistics moved
+    try:
+        with torch.random.fork_rng(devices=devices), autocast(run.device, run.settings.precision):
+            losses = KStarDiffuserLoss(run.model)(run.validation, generator=generator)
+    finally:
+        run.model.train()
+    return losses["loss_diffusion"].item(), losses["loss_kinematic"].item()
 
 
 def restore(run: Run, path: str | Path) -> None:
@@ -176,6 +220,8 @@ def restore(run: Run, path: str | Path) -> None:
     run.step = int(state["step"])
     run.losses = [tuple(x) for x in json.loads(state["losses"])]
     run.evaluations = [tuple(x) for x in json.loads(state["evaluations"])]
+    run.validation_losses = [tuple(x) for x in json.loads(state.get("validation_losses", "[]"))]
+    run.best_success = float(state.get("best_success", -1.0))
     ranks = state.get("rng_by_rank", [state["rng"]])
     if len(ranks) != run.context.world_size:
         raise ValueError(
@@ -235,6 +281,8 @@ def save(run: Run, name: str) -> Path:
             "step": run.step,
             "losses": json.dumps(run.losses),
             "evaluations": json.dumps(run.evaluations),
+            "validation_losses": json.dumps(run.validation_losses),
+            "best_success": run.best_success,
             "rng": torch.get_rng_state(),
             **({"rng_by_rank": rng_by_rank} if run.context.enabled else {}),
             **(
@@ -266,8 +314,14 @@ def evaluate_run(run: Run) -> tuple[float, dict[str, float]]:
 
 def train(settings: TrainSettings) -> dict:
     """Train; returns {"checkpoint": path, "losses": [(step, loss)], "evaluations":
-    [(step, mean success rate over the tasks)], "seconds": s, "rank", "world_size",
+    [(step, mean success rate over the tasks)], "validation_losses": [(step, diffusion,
+    kinematic)] (with ``validation_episodes``), "seconds": s, "rank", "world_size",
     "episodes" (this rank's shard, per store), "replicas_agree", "device"}.
+
+    With ``validation_episodes=k`` each store's k episodes of the highest seeds are left out
+    of training, and the loss on one fixed batch of their windows (fixed noise, eval mode) is
+    logged at every ``log_every``. With ``eval_every`` the checkpoint of the best evaluation
+    so far is kept as ``best.pt`` (the first of equal ones).
 
     Under ``torchrun`` (see `kstar_rl.distributed`) every rank trains a `DistributedDataParallel`
     replica on its own shard of the stores' episodes with ``batch_size`` windows per rank; rank
@@ -310,15 +364,28 @@ def train(settings: TrainSettings) -> dict:
                 for key, mean in zip(LOGGED, logged.tolist(), strict=True):
                     logger.log_scalar(key, mean, step=step)
                 logger.log_scalar("lr", lr, step=step)
-        if settings.eval_every and step % settings.eval_every == 0 and context.is_main:
-            mean, rates = evaluate_run(run)
-            run.evaluations.append((step, mean))
-            bar.write(f"step {step}: success {mean:.0%} over {settings.eval_episodes} episodes")
-            if logger is not None:
-                logger.log_scalar("eval_success_rate", mean, step=step)
-                if len(rates) > 1:
-                    for task, rate in rates.items():
-                        logger.log_scalar(f"eval_success_rate/{task}", rate, step=step)
+            if run.validation is not None and context.is_main:
+                diffusion, kinematic = validation_losses(run)
+                run.validation_losses.append((step, diffusion, kinematic))
+                if logger is not None:
+                    logger.log_scalar("val_loss_diffusion", diffusion, step=step)
+                    logger.log_scalar("val_loss_kinematic", kinematic, step=step)
+        if settings.eval_every and step % settings.eval_every == 0:
+            improved = 0.0
+            if context.is_main:
+                mean, rates = evaluate_run(run)
+                run.evaluations.append((step, mean))
+                bar.write(f"step {step}: success {mean:.0%} over {settings.eval_episodes} episodes")
+                if logger is not None:
+                    logger.log_scalar("eval_success_rate", mean, step=step)
+                    if len(rates) > 1:
+                        for task, rate in rates.items():
+                            logger.log_scalar(f"eval_success_rate/{task}", rate, step=step)
+                if mean > run.best_success:
+                    run.best_success, improved = mean, 1.0
+            # every rank learns whether rank 0's evaluation improved: saving is collective
+            if mean_over_ranks(torch.tensor([improved]), context).item() > 0:
+                save(run, "best.pt")
         if step % settings.checkpoint_every == 0:
             save(run, "latest.pt")
     bar.close()
@@ -326,6 +393,7 @@ def train(settings: TrainSettings) -> dict:
         "checkpoint": str(save(run, "latest.pt")),
         "losses": run.losses,
         "evaluations": run.evaluations,
+        "validation_losses": run.validation_losses,
         "seconds": time.perf_counter() - started,
         "rank": context.rank,
         "world_size": context.world_size,

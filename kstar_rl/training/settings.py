@@ -62,6 +62,8 @@ class TrainSettings:
     warmup_steps: int | None = None
     ema_decay: float | None = None
     grad_clip_norm: float | None = None  # clip the gradients' total norm to this (None: off)
+    # episodes held out of each store (those of its highest seeds) for a validation loss
+    validation_episodes: int = 0
     seed: int = 0
     device: str = "auto"  # auto, cpu, cuda, cuda:N
     precision: str = "fp32"  # fp32, or bf16 autocast
@@ -89,7 +91,7 @@ class TrainSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        for name in ("warmup_steps", "eval_every", "eval_episodes"):
+        for name in ("warmup_steps", "eval_every", "eval_episodes", "validation_episodes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")

@@ -23,6 +23,7 @@ log_every: 50
 checkpoint_every: 1000
 eval_every: 0         # evaluate the EMA policy every so many steps (0: never)
 eval_episodes: 10
+validation_episodes: 0  # per store, the episodes of the highest seeds held out for a validation loss
 logger: csv
 resume: null          # a checkpoint path, or "latest" (out_dir/latest.pt)
 stop_after: null      # end this run after so many steps; resume=latest goes on

@@ -88,6 +88,23 @@ def test_gradient_clipping_bounds_the_gradients_norm(store, tmp_path):
     assert gradient_norm(free / 10) == pytest.approx(free / 10, rel=1e-4)
 
 
+def test_a_validation_split_is_held_out_and_the_best_evaluation_kept(store, tmp_path):
+    result = train(
+        settings(store, tmp_path / "v", 4, validation_episodes=1, eval_every=2, eval_episodes=1)
+    )  # fmt: skip
+    assert result["episodes"] == [0]  # seed 1, the highest, is held out
+    assert [step for step, *_ in result["validation_losses"]] == [2, 4]
+    assert all(d > 0 and k >= 0 for _, d, k in result["validation_losses"])
+    logged = list((tmp_path / "v" / "logs").rglob("val_loss_diffusion.csv"))
+    assert logged and len(logged[0].read_text().splitlines()) == 2
+    best = load_checkpoint(tmp_path / "v" / "best.pt")
+    rates = dict(result["evaluations"])
+    first_best = min(s for s, r in rates.items() if r == max(rates.values()))
+    assert best["step"] == first_best and best["best_success"] == max(rates.values())
+    with pytest.raises(ValueError, match="would hold out all 2 episodes"):
+        train(settings(store, tmp_path / "w", 1, validation_episodes=2))
+
+
 def test_checkpoint_is_weights_only_and_evaluation_reports(store, tmp_path):
     result = train(settings(store, tmp_path / "t", 3))
     state = torch.load(result["checkpoint"], weights_only=True)  # no pickle needed
