@@ -413,7 +413,7 @@ def evaluate(
         report.episodes.append(result)
     report.seconds = time.perf_counter() - started
     if out_dir is not None:
-        videos = [scratch / f"{task}_seed{s}.gif" for s in filmed]
+        videos = [scratch / f"{task}_seed{s}.{ext}" for s in filmed for ext in ("mp4", "gif")]
         report.video = ", ".join(str(v) for v in videos if v.exists()) or None
         report.write_json(scratch / f"{task}_evaluation.json")
     return report

@@ -8,7 +8,7 @@
 2. Trains KStar Diffuser's CPU preset (`KStarConfig.cpu()`, low-dim observations) for
    ``--steps`` steps from the replay buffer (``<out>/train``; rerunning resumes from latest.pt).
 3. Evaluates the EMA policy on ``--episodes`` seeded episodes disjoint from the demonstrations,
-   prints the success table, and writes the results JSON, a GIF of two rollouts and the loss
+   prints the success table, and writes the results JSON, videos of two rollouts (mp4) and the loss
    curve (PNG).
 """
 

@@ -13,7 +13,8 @@ Episodes run in a TorchRL collector: ``collector=sync`` (a `Collector` over a `P
 one policy copy per worker process).
 
 Prints the success table (rate with its 95% Wilson interval, IK-failure and self-collision
-rates, mean keyframe steps); writes <task>_evaluation.json and a GIF of the first rollouts.
+rates, mean keyframe steps); writes <task>_evaluation.json and mp4 videos of the first
+rollouts (GIF without ffmpeg).
 """
 
 from __future__ import annotations

@@ -254,7 +254,6 @@ class BimanualEnv(KeyframeEnv):
     # -- dense recording -------------------------------------------------------------------
     def _on_control_step(self) -> bool:
         self.task.on_control_step(self.model, self.data, self._gripper_command)
-        if self.record:
-            self._record_frame()
+        self._after_control_step()
         self._success = self.task.success(self.model, self.data)
         return self._success

@@ -84,35 +84,76 @@ class EpisodeErrors(gym.Wrapper):
 
 
 class FilmEpisodes(gym.Wrapper):
-    """Renders the episodes whose seed is in ``seeds`` and writes each as
-    ``<out_dir>/<prefix>_seed<seed>.gif`` when it ends (needs ``render_mode="rgb_array"``)."""
+    """Films the episodes whose seed is in ``seeds``: a frame every ``every`` control steps
+    (50 Hz control: ``every=5`` is 10 frames per simulated second, played in real time), so the
+    motion between keyframes shows, and the last frame of each keyframe. Each episode is
+    written when it ends as ``<out_dir>/<prefix>_seed<seed>.mp4`` (H.264 through
+    imageio-ffmpeg), or as a GIF when no ffmpeg is available (needs
+    ``render_mode="rgb_array"``). `video_path` says which file a seed got."""
 
-    def __init__(self, env: gym.Env, seeds: Iterable[int], out_dir: str | Path, prefix: str):
+    def __init__(
+        self,
+        env: gym.Env,
+        seeds: Iterable[int],
+        out_dir: str | Path,
+        prefix: str,
+        every: int = 5,
+    ):
         super().__init__(env)
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ValueError(f"every must be an integer >= 1, got {every!r}")
         self._wanted = {int(s) for s in seeds}
         self._out = Path(out_dir)
         self._prefix = prefix
+        self._every = every
         self._frames: list[np.ndarray] = []
+        self._count = 0
         self._seed = -1
+        control_dt = env.unwrapped.controller.config.control_dt
+        self.fps = 1.0 / (control_dt * every)
+        env.unwrapped.add_control_step_hook(self._on_control_step)
+
+    def _on_control_step(self) -> None:
+        if self._frames:
+            self._count += 1
+            if self._count % self._every == 0:
+                self._frames.append(self.env.render())
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         self._seed = int(info.get(EPISODE_SEED, -1))
         self._frames = [self.env.render()] if self._seed in self._wanted else []
+        self._count = 0
         return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
         if self._frames:
-            self._frames.append(self.env.render())
+            if self._count % self._every:  # the keyframe's end, unless just filmed
+                self._frames.append(self.env.render())
             if terminated or truncated:
                 self._write()
         return obs, reward, terminated, truncated, info
 
+    def video_path(self, seed: int, extension: str = "mp4") -> Path:
+        return self._out / f"{self._prefix}_seed{seed}.{extension}"
+
     def _write(self) -> None:
         self._out.mkdir(parents=True, exist_ok=True)
-        images = [Image.fromarray(f) for f in self._frames if f is not None]
-        path = self._out / f"{self._prefix}_seed{self._seed}.gif"
-        images[0].save(path, save_all=True, append_images=images[1:], duration=400, loop=0)
+        frames = [f for f in self._frames if f is not None]
+        try:
+            import imageio.v2 as imageio
+            import imageio_ffmpeg  # noqa: F401  (the mp4 writer's ffmpeg)
+
+            imageio.mimsave(self.video_path(self._seed), frames, fps=self.fps, macro_block_size=1)
+        except ImportError:  # no ffmpeg here: a GIF of the same frames
+            images = [Image.fromarray(f) for f in frames]
+            images[0].save(
+                self.video_path(self._seed, "gif"),
+                save_all=True,
+                append_images=images[1:],
+                duration=round(1000 / self.fps),
+                loop=0,
+            )
         self._wanted.discard(self._seed)
         self._frames = []

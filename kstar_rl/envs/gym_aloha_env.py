@@ -258,8 +258,7 @@ class GymAlohaEnv(KeyframeEnv):
         report.control_steps += 1
         report.physics_steps += self.controller.substeps
         self.controller.check_contacts(report)
-        if self.record:
-            self._record_frame()
+        self._after_control_step()
         return bool(info["is_success"]), bool(truncated)
 
     # -- observations ----------------------------------------------------------------------

@@ -10,6 +10,7 @@ for its state readings), ``cameras`` (a `CameraRig`) and ``_gripper_command``, a
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import ClassVar
 
 import gymnasium as gym
@@ -160,6 +161,18 @@ class KeyframeEnv(gym.Env):
             "physics_steps": np.int64(report.physics_steps),
             "action_clipped": np.bool_(clipped),
         }
+
+    # -- per control step ------------------------------------------------------------------
+    def add_control_step_hook(self, hook: Callable[[], None]) -> None:
+        """Call ``hook()`` after every control step (50 Hz), e.g. to film the motion between
+        keyframes (`FilmEpisodes`)."""
+        self.__dict__.setdefault("_control_step_hooks", []).append(hook)
+
+    def _after_control_step(self) -> None:
+        if self.record:
+            self._record_frame()
+        for hook in self.__dict__.get("_control_step_hooks", ()):
+            hook()
 
     # -- dense recording -------------------------------------------------------------------
     def _record_frame(self) -> None:

@@ -3,6 +3,7 @@ and their info entries through `make_env`."""
 
 import json
 
+import imageio.v2 as imageio
 import numpy as np
 import pytest
 import torch
@@ -47,14 +48,28 @@ def test_an_exception_in_step_ends_the_episode_and_is_logged(base, tmp_path):
 
 def test_only_the_wanted_seeds_are_filmed(base, tmp_path):
     env = FilmEpisodes(SeedSchedule(base, [5, 6]), [6], tmp_path, "lift_ball")
+    steps = []
+    base.add_control_step_hook(lambda: steps.append(1))
     for _ in range(2):
+        steps.clear()
         obs, _ = env.reset()
         hold = np.concatenate([obs["tcp_pose"][0], [1.0], obs["tcp_pose"][1], [1.0]])
         env.step(hold)
         env.env.env._steps = env.env.env.max_episode_steps - 1  # the next step truncates
         *_, truncated, _ = env.step(hold)
         assert truncated
-    assert [p.name for p in tmp_path.iterdir()] == ["lift_ball_seed6.gif"]
+    assert [p.name for p in tmp_path.iterdir()] == ["lift_ball_seed6.mp4"]
+    # the motion between keyframes: a frame every 5 control steps (10 per simulated second),
+    # the reset's, and the end of each keyframe not already on one
+    frames = imageio.mimread(tmp_path / "lift_ball_seed6.mp4")
+    assert len(steps) >= 5 and env.fps == 10.0
+    assert 1 + len(steps) // 5 <= len(frames) <= 1 + len(steps) // 5 + 2
+    assert frames[0].shape == env.render().shape
+
+
+def test_a_filming_interval_below_one_is_refused(base, tmp_path):
+    with pytest.raises(ValueError, match="every must be an integer >= 1, got 0"):
+        FilmEpisodes(base, [0], tmp_path, "lift_ball", every=0)
 
 
 def test_make_env_reads_the_wrappers_info_entries(tmp_path):

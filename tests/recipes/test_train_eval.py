@@ -161,7 +161,7 @@ def test_collectors_over_two_workers_evaluate_every_seed_once(store, tmp_path, c
     )
     assert [e.seed for e in report.episodes] == [100_000, 100_001, 100_002]
     assert all(e.keyframe_steps >= 1 and not e.error for e in report.episodes)
-    assert report.video.endswith("lift_ball_seed100000.gif")  # filmed in its worker
+    assert report.video.endswith("lift_ball_seed100000.mp4")  # filmed in its worker
 
 
 def test_unknown_collector_is_refused(store, tmp_path):
@@ -231,7 +231,7 @@ def test_demo_job_at_tiny_scale(tmp_path):
     ).stdout
     assert "| lift_ball | 1 |" in printed
     assert (tmp_path / "loss.png").exists() and (
-        tmp_path / "evaluate" / "lift_ball_seed100000.gif"
+        tmp_path / "evaluate" / "lift_ball_seed100000.mp4"
     ).exists()
 
 
