@@ -303,10 +303,17 @@ def _ema_weights(ema) -> dict:
 
 def evaluate_run(run: Run) -> tuple[float, dict[str, float]]:
     """The EMA policy on every training task (seeded noise: the training RNG is untouched);
-    returns the mean success rate over the tasks and the rate of each."""
+    returns the mean success rate over the tasks and the rate of each. The reports and the
+    first ``eval_videos`` episodes' videos go to ``<out_dir>/eval/step<step>/``."""
     rates = {}
     for task in run.tasks:
-        report = evaluate(run.ema.module, task, run.settings.eval_episodes, video_episodes=0)
+        report = evaluate(
+            run.ema.module,
+            task,
+            run.settings.eval_episodes,
+            video_episodes=run.settings.eval_videos,
+            out_dir=run.out / "eval" / f"step{run.step}",
+        )
         rates[task] = report.success_rate
     run.ema.module.train()
     return sum(rates.values()) / len(rates), rates

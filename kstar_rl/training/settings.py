@@ -72,6 +72,7 @@ class TrainSettings:
     checkpoint_every: int = 500
     eval_every: int = 0  # evaluate the EMA policy every so many steps (0: never)
     eval_episodes: int = 10
+    eval_videos: int = 1  # episodes of each training-time evaluation filmed (mp4)
     logger: str = "csv"  # csv, tensorboard, wandb (when installed), or "" for none
     resume: str | None = None  # a checkpoint path, or "latest" in out_dir
     stop_after: int | None = None  # end this run after so many steps (time-boxed jobs)
@@ -91,7 +92,13 @@ class TrainSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        for name in ("warmup_steps", "eval_every", "eval_episodes", "validation_episodes"):
+        for name in (
+            "warmup_steps",
+            "eval_every",
+            "eval_episodes",
+            "eval_videos",
+            "validation_episodes",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")

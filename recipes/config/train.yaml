@@ -23,6 +23,7 @@ log_every: 50
 checkpoint_every: 1000
 eval_every: 0         # evaluate the EMA policy every so many steps (0: never)
 eval_episodes: 10
+eval_videos: 1        # episodes of each of those evaluations filmed (<out_dir>/eval/step<N>/)
 validation_episodes: 0  # per store, the episodes of the highest seeds held out for a validation loss
 logger: csv
 resume: null          # a checkpoint path, or "latest" (out_dir/latest.pt)
