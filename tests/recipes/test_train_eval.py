@@ -53,6 +53,7 @@ def settings(store, out, steps, **kw):
         checkpoint_every=3,
         progress=False,
         model=dict(TINY),
+        eval_videos=kw.pop("eval_videos", 0),
         **kw,
     )
 
@@ -90,7 +91,10 @@ def test_gradient_clipping_bounds_the_gradients_norm(store, tmp_path):
 
 def test_a_validation_split_is_held_out_and_the_best_evaluation_kept(store, tmp_path):
     result = train(
-        settings(store, tmp_path / "v", 4, validation_episodes=1, eval_every=2, eval_episodes=1)
+        settings(
+            store, tmp_path / "v", 4, validation_episodes=1, eval_every=2, eval_episodes=1,
+            eval_videos=1,
+        )
     )  # fmt: skip
     assert result["episodes"] == [0]  # seed 1, the highest, is held out
     assert [step for step, *_ in result["validation_losses"]] == [2, 4]
