@@ -99,6 +99,7 @@ def _mean_on_rank(rank: int, init_file: str, results) -> None:
     torch.distributed.destroy_process_group()
 
 
+@pytest.mark.slow  # two spawned ranks; the torchrun run above also logs through it
 def test_logged_losses_are_the_mean_over_ranks(tmp_path):
     results = torch.multiprocessing.Manager().dict()
     torch.multiprocessing.spawn(

@@ -72,6 +72,7 @@ def test_an_outside_task_collects_trains_and_evaluates(registered, tmp_path):
     assert np.isfinite(result["losses"][-1][1])
 
 
+@pytest.mark.slow  # two recipe processes with workers; the in-process test above stays default
 def test_a_recipe_imports_the_plugin_and_its_workers_see_the_task(tmp_path):
     """collect_demos with ``imports=[touch_block]``: the task name passes the settings check,
     and both spawn workers (which import the package afresh) build the task."""

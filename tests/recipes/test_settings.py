@@ -45,7 +45,12 @@ def test_accepted_values_and_every_problem_reported_at_once():
 @pytest.mark.parametrize(
     "recipe, overrides, named",
     [
-        ("reproduce.py", ["steps=-5", "'seeds=[a]'"], ["steps: expected >= 1", "seeds:"]),
+        pytest.param(
+            "reproduce.py",
+            ["steps=-5", "'seeds=[a]'"],
+            ["steps: expected >= 1", "seeds:"],
+            marks=pytest.mark.slow,  # the same rule checker as collect_demos, another start-up
+        ),
         ("collect_demos.py", ["episodes=abc", "tasks=[nope]"], ["episodes:", "tasks:"]),
     ],
 )
