@@ -80,6 +80,8 @@ def load_policy(path: str | Path, use_ema: bool = True, device: str = "cpu") -> 
     with the instruction features it was trained with (no text model needed for them).
     ``path`` may also be a pretrained folder or a Hub repository id (`kstar_rl.pretrained`;
     it holds one set of weights, so ``use_ema`` does not apply)."""
+    if Path(path).suffix == ".pt" and not Path(path).is_file():
+        raise FileNotFoundError(f"no checkpoint at {str(path)!r}")
     if not Path(path).is_file():
         from kstar_rl.pretrained import load_pretrained  # that module builds on this one
 

@@ -47,7 +47,7 @@ from kstar_rl.distributed import (
 from kstar_rl.evaluation import evaluate
 from kstar_rl.keys import ACTION, ACTION_IS_PAD, HISTORY_IS_PAD, OBJECT_STATE, TARGET_JOINT_POS
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
-from kstar_rl.pretrained import export_pretrained
+from kstar_rl.pretrained import save_pretrained
 from kstar_rl.training.settings import TrainSettings
 from kstar_rl.transforms import InstructionFeatures
 
@@ -412,7 +412,8 @@ def train(settings: TrainSettings) -> dict:
         return result
     result["checkpoint"] = str(save(run, "final.pt"))
     if context.is_main:  # the EMA policy alone, to share (`kstar_rl.pretrained`)
-        result["pretrained"] = str(export_pretrained(result["checkpoint"], run.out / "pretrained"))
+        shared = save_pretrained(run.ema.module, run.out / "pretrained", tasks=run.tasks)
+        result["pretrained"] = str(shared)
         (run.out / "config.json").write_text(
             json.dumps(
                 {"settings": dataclasses.asdict(settings), "model": config_to_dict(run.config)},

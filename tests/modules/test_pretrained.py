@@ -76,6 +76,8 @@ def test_cached_instruction_features_travel_without_the_text_model(tmp_path, tin
 def test_what_is_not_a_pretrained_policy_is_refused_by_name(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"no pretrained policy at .*missing"):
         load_pretrained(tmp_path / "missing")
+    with pytest.raises(FileNotFoundError, match=r"no checkpoint at .*final\.pt"):
+        load_policy(tmp_path / "final.pt")  # a missing checkpoint is not looked up as a folder
     folder = KStarDiffuser(KStarConfig.cpu(**SMALL)).save_pretrained(tmp_path / "policy")
     (folder / "model.safetensors").unlink()
     with pytest.raises(FileNotFoundError, match=r"model\.safetensors is missing"):
