@@ -1,0 +1,63 @@
+"""LeRobot-format datasets into and out of demonstration stores.
+
+    python recipes/lerobot.py direction=export store=data/demos/lift_ball.zarr \
+        dataset=data/lerobot/lift_ball
+    python recipes/lerobot.py dataset=data/lerobot/lift_ball store=data/demos/back.zarr
+    python recipes/lerobot.py dataset=path/to/aloha_sim_transfer_cube_scripted \
+        store=data/demos/aloha_cube.zarr mapping=aloha image_size=64 task=aloha_transfer_cube
+
+Settings: recipes/config/lerobot.yaml. A foreign dataset (one this recipe did not export)
+needs ``mapping``: its joints, grippers and cameras (docs/data.md, "LeRobot datasets"). Episodes
+that fail to import are printed with the reason and kept in the store's ``import`` attribute.
+"""
+
+from __future__ import annotations
+
+import hydra
+from omegaconf import DictConfig, OmegaConf
+
+from kstar_rl.data.lerobot import LeRobotMapping, export_lerobot, import_lerobot
+from kstar_rl.recipe_settings import FLAG, IMPORTS, Setting, check_settings
+
+MAPPINGS = {"aloha": LeRobotMapping.aloha}
+SETTINGS = {
+    "imports": IMPORTS,
+    "direction": Setting(str, choices=("import", "export")),
+    "dataset": Setting(str),
+    "store": Setting(str),
+    "mapping": Setting(str, choices=sorted(MAPPINGS), nullable=True),
+    "cameras": Setting(list, item=str),
+    "image_size": Setting(int, minimum=8, nullable=True),
+    "task": Setting(str),
+    "codec": Setting(str),
+    "episodes_per_file": Setting(int, minimum=1),
+    "overwrite": FLAG,
+}
+
+
+@hydra.main(config_path="config", config_name="lerobot", version_base=None)
+def main(cfg: DictConfig) -> None:
+    check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "lerobot")
+    if cfg.direction == "export":
+        root = export_lerobot(
+            cfg.store,
+            cfg.dataset,
+            codec=cfg.codec,
+            episodes_per_file=int(cfg.episodes_per_file),
+            overwrite=bool(cfg.overwrite),
+        )
+        print(f"wrote {root}")
+        return
+    mapping = None
+    if cfg.mapping is not None:
+        mapping = MAPPINGS[cfg.mapping](
+            cameras=tuple(cfg.cameras), image_size=cfg.image_size, task=cfg.task
+        )
+    report = import_lerobot(cfg.dataset, cfg.store, mapping=mapping)
+    print(f"{cfg.store}: {report.imported} episodes imported, {len(report.failed)} failed")
+    for episode, reason in report.failed.items():
+        print(f"  episode {episode}: {reason}")
+
+
+if __name__ == "__main__":
+    main()
