@@ -23,7 +23,7 @@ import torch
 from diffusers.optimization import get_cosine_schedule_with_warmup
 from tensordict import TensorDictBase
 from torch.nn.parallel import DistributedDataParallel
-from torchrl.record.loggers import get_logger
+from torchrl.record.loggers import Logger
 from tqdm import tqdm
 
 from kstar_rl.checkpoints import (
@@ -49,6 +49,7 @@ from kstar_rl.keys import ACTION, ACTION_IS_PAD, HISTORY_IS_PAD, OBJECT_STATE, T
 from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
 from kstar_rl.pretrained import save_pretrained
 from kstar_rl.training.settings import TrainSettings
+from kstar_rl.training.trackers import log_video_file, make_logger
 from kstar_rl.transforms import InstructionFeatures
 
 # logged every log_every steps; the first two are the loss terms, whose sum is trained
@@ -301,10 +302,11 @@ def _ema_weights(ema) -> dict:
     }
 
 
-def evaluate_run(run: Run) -> tuple[float, dict[str, float]]:
+def evaluate_run(run: Run, logger: Logger | None = None) -> tuple[float, dict[str, float]]:
     """The EMA policy on every training task (seeded noise: the training RNG is untouched);
     returns the mean success rate over the tasks and the rate of each. The reports and the
-    first ``eval_videos`` episodes' videos go to ``<out_dir>/eval/step<step>/``."""
+    first ``eval_videos`` episodes' videos go to ``<out_dir>/eval/step<step>/``, and the
+    videos to ``logger`` as ``eval/<task>``."""
     rates = {}
     for task in run.tasks:
         report = evaluate(
@@ -315,6 +317,9 @@ def evaluate_run(run: Run) -> tuple[float, dict[str, float]]:
             out_dir=run.out / "eval" / f"step{run.step}",
         )
         rates[task] = report.success_rate
+        if logger is not None and report.video:
+            for path in report.video.split(", "):
+                log_video_file(logger, f"eval/{task}", path, run.step)
     run.ema.module.train()
     return sum(rates.values()) / len(rates), rates
 
@@ -343,11 +348,7 @@ def train(settings: TrainSettings) -> dict:
     if resume:
         restore(run, resume)
     context = run.context
-    logger = (
-        get_logger(settings.logger, logger_name=str(run.out / "logs"), experiment_name="train")
-        if settings.logger and context.is_main
-        else None
-    )
+    logger = make_logger(settings.logger, run.out / "logs", "train") if context.is_main else None
     started = time.perf_counter()
     last = settings.steps if settings.stop_after is None else settings.stop_after + run.step
     last = min(settings.steps, last)
@@ -380,7 +381,7 @@ def train(settings: TrainSettings) -> dict:
         if settings.eval_every and step % settings.eval_every == 0:
             improved = 0.0
             if context.is_main:
-                mean, rates = evaluate_run(run)
+                mean, rates = evaluate_run(run, logger)
                 run.evaluations.append((step, mean))
                 bar.write(f"step {step}: success {mean:.0%} over {settings.eval_episodes} episodes")
                 if logger is not None:

@@ -17,6 +17,7 @@ from typing import Any
 from kstar_rl.data.windows import ACTION_SOURCES
 from kstar_rl.devices import PRECISIONS, resolve_device
 from kstar_rl.modules import KStarConfig, VisionConfig
+from kstar_rl.training.trackers import TRACKERS
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,6 @@ PRESETS: dict[str, Preset] = {
     "paper": Preset(KStarConfig.paper, 150_000, 64, 2e-4, 1e-6, 5_000, 0.999),
 }
 PRESET_FIELDS = ("steps", "batch_size", "lr", "weight_decay", "warmup_steps", "ema_decay")
-LOGGERS = ("csv", "tensorboard", "wandb", "mlflow")  # TorchRL's get_logger; "" or None: none
 
 
 @dataclass
@@ -73,7 +73,7 @@ class TrainSettings:
     eval_every: int = 0  # evaluate the EMA policy every so many steps (0: never)
     eval_episodes: int = 10
     eval_videos: int = 1  # episodes of each training-time evaluation filmed (mp4)
-    logger: str = "csv"  # csv, tensorboard, wandb (when installed), or "" for none
+    logger: str = "csv"  # csv, tensorboard, wandb, mlflow (their extras), or "" for none
     resume: str | None = None  # a checkpoint path, or "latest" in out_dir
     stop_after: int | None = None  # end this run after so many steps (time-boxed jobs)
     progress: bool = True
@@ -122,8 +122,8 @@ class TrainSettings:
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
         resolve_device(self.device)  # 'tpu', or a GPU that is not there: refused now
-        if self.logger not in (*LOGGERS, "", None):
-            raise ValueError(f"logger must be one of {LOGGERS} or null, got {self.logger!r}")
+        if self.logger not in (*TRACKERS, "", None):
+            raise ValueError(f"logger must be one of {TRACKERS} or null, got {self.logger!r}")
         if self.action_source not in ACTION_SOURCES:
             raise ValueError(
                 f"action_source must be one of {ACTION_SOURCES}, got {self.action_source!r}"

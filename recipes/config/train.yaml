@@ -25,7 +25,8 @@ eval_every: 0         # evaluate the EMA policy every so many steps (0: never)
 eval_episodes: 10
 eval_videos: 1        # episodes of each of those evaluations filmed (<out_dir>/eval/step<N>/)
 validation_episodes: 0  # per store, the episodes of the highest seeds held out for a validation loss
-logger: csv
+logger: csv           # csv, tensorboard, wandb (WANDB_MODE=offline works), mlflow: the extras of
+                      # the same names; scalars and the evaluation videos go there
 resume: null          # a checkpoint path, or "latest" (out_dir/latest.pt)
 stop_after: null      # end this run after so many steps; resume=latest goes on
 progress: true

@@ -102,6 +102,8 @@ def test_a_validation_split_is_held_out_and_the_best_evaluation_kept(store, tmp_
     logged = list((tmp_path / "v" / "logs").rglob("val_loss_diffusion.csv"))
     assert logged and len(logged[0].read_text().splitlines()) == 2
     assert (tmp_path / "v" / "eval" / "step2" / "lift_ball_seed100000.mp4").exists()
+    logged_videos = sorted(p.name for p in (tmp_path / "v" / "logs").rglob("videos/*.mp4"))
+    assert logged_videos == ["eval_lift_ball_2.mp4", "eval_lift_ball_4.mp4"]  # to the logger
     best = load_checkpoint(tmp_path / "v" / "best.pt")
     rates = dict(result["evaluations"])
     first_best = min(s for s, r in rates.items() if r == max(rates.values()))
