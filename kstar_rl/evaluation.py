@@ -354,6 +354,7 @@ def evaluate(
     ik_posture: bool = False,
     device: str | torch.device | None = None,
     n_execute: int = 1,
+    ensemble: float | None = None,
 ) -> EvaluationReport:
     """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
     through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
@@ -362,7 +363,8 @@ def evaluate(
     controller's IK is seeded and softly pulled toward the joint head's predicted angles
     (`IKPostureInAction`; no effect for a policy without the kinematic module).
     ``n_execute``: keyframes of each predicted chunk executed before sampling again
-    (`KStarActor`; 1 replans at every keyframe).
+    (`KStarActor`; 1 replans at every keyframe); ``ensemble=k``: ACT's temporal ensembling of
+    the overlapping chunks (`KStarActor`).
 
     The envs render what the policy observes (``model.config.observation``: its cameras, at
     its image size and modalities) and, with language on, carry the feature of ``task``'s
@@ -397,6 +399,7 @@ def evaluate(
         sampler=sampler,
         posture_in_action=ik_posture,
         n_execute=n_execute,
+        ensemble=ensemble,
     )
     ledger = _EpisodeLedger(set(wanted))
     _collect_until_done(

@@ -47,6 +47,7 @@ SETTINGS = {
     "sampler": Setting(str, choices=sorted(SAMPLERS), nullable=True),
     "ik_posture": FLAG,
     "n_execute": COUNT,
+    "ensemble": Setting(float, minimum=0, nullable=True),
     "video_episodes": Setting(int, minimum=0),
     "ema": FLAG,
     "workers": COUNT,
@@ -93,6 +94,7 @@ def evaluate_task(cfg: DictConfig, model, task: str) -> None:
             task_options=OmegaConf.to_container(cfg.task_options),
             ik_posture=cfg.ik_posture,
             n_execute=cfg.n_execute,
+            ensemble=cfg.ensemble,
         )
     print(report.table())
     print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")

@@ -13,6 +13,13 @@ before it samples again (per env row; a row whose ``is_init`` entry is set, from
 `InitTracker`, starts a new plan), so "predicting" a chunk and "executing" it can be told apart
 in the chunk ablation; ``n_execute=1`` (default) replans at every keyframe.
 
+With ``ensemble=k`` (ACT's temporal ensembling) the actor samples a chunk at every keyframe and
+executes the weighted mean of every prediction made for this keyframe, by the chunks of this
+and of the previous ``m - 1`` keyframes of the episode: weight ``exp(k * age)`` as ACT's
+``exp(-k * i)`` with i = 0 the oldest (ACT's k: 0.01), quaternions sign-aligned to the newest
+and renormalised, grippers averaged as ACT averages its gripper joints. The joint head's angles
+(``predicted_joint_pos``, the posture) stay the newest chunk's.
+
 Sampling starts from Gaussian noise. Under ``set_exploration_type(DETERMINISTIC)`` (or
 ``MODE``) every row's noise comes from its own generator seeded with ``seed`` at every call, so
 the same observation gives the same action, in a batch or alone: an evaluation over several
@@ -41,6 +48,8 @@ class KStarActor(TensorDictModuleBase):
     posture_in_action: append the joint head's angles for the next keyframe to ``action``
         (NaN without the kinematic module), for envs wrapped in `IKPostureInAction`.
     n_execute: keyframes of a chunk executed before sampling again (1 to the chunk length).
+    ensemble: temporal ensembling's weight k (None: off); replans every keyframe, so
+        ``n_execute`` must be 1.
     """
 
     def __init__(
@@ -51,6 +60,7 @@ class KStarActor(TensorDictModuleBase):
         seed: int = 0,
         posture_in_action: bool = False,
         n_execute: int = 1,
+        ensemble: float | None = None,
     ):
         super().__init__()
         chunk = model.config.chunk
@@ -58,12 +68,25 @@ class KStarActor(TensorDictModuleBase):
             raise ValueError(f"n_execute must be an integer, got {n_execute!r}")
         if not 1 <= n_execute <= chunk:
             raise ValueError(f"n_execute must be in 1..{chunk} (the chunk), got {n_execute}")
+        if ensemble is not None:
+            if (
+                isinstance(ensemble, bool)
+                or not isinstance(ensemble, (int, float))
+                or not (0 <= ensemble < float("inf"))
+            ):
+                raise ValueError(f"ensemble must be a finite weight k >= 0, got {ensemble!r}")
+            if n_execute != 1:
+                raise ValueError(
+                    f"ensemble replans at every keyframe: n_execute must be 1, got {n_execute}"
+                )
         self.model = model
         self.steps, self.sampler, self.seed = steps, sampler, seed
         self.posture_in_action = posture_in_action
         self.n_execute = n_execute
+        self.ensemble = None if ensemble is None else float(ensemble)
         self.reset_plans()
-        self.in_keys = model.observation.nested_keys() + ([IS_INIT] if n_execute > 1 else [])
+        tracks_episodes = n_execute > 1 or ensemble is not None
+        self.in_keys = model.observation.nested_keys() + ([IS_INIT] if tracks_episodes else [])
         self.out_keys = [ACTION, "action_chunk"]
         if model.config.use_kinematics:
             self.out_keys.append("predicted_joint_pos")
@@ -73,6 +96,8 @@ class KStarActor(TensorDictModuleBase):
         self._chunk: torch.Tensor | None = None  # [rows, m, A] the plans being executed
         self._joints: torch.Tensor | None = None
         self._next = torch.zeros(0, dtype=torch.long)  # [rows] the keyframe each executes next
+        self._past: torch.Tensor | None = None  # ensembling: [rows, m, m, A] chunks by age
+        self._valid = torch.zeros(0, 0, dtype=torch.bool)  # [rows, m] which ages exist
 
     def _sample(self, flat: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor | None]:
         generators = None
@@ -81,19 +106,50 @@ class KStarActor(TensorDictModuleBase):
             generators = [torch.Generator(device).manual_seed(self.seed) for _ in range(len(flat))]
         return self.model.sample(flat, self.steps, self.sampler, generators)
 
+    def _episode_starts(self, tensordict: TensorDictBase, rows: int) -> torch.Tensor:
+        if IS_INIT not in tensordict.keys():
+            what = f"n_execute={self.n_execute}" if self.ensemble is None else "ensemble"
+            raise KeyError(
+                f"{what} needs {IS_INIT!r} to know where episodes start "
+                "(append torchrl's InitTracker() to the env)"
+            )
+        return tensordict.get(IS_INIT).reshape(rows).cpu()
+
+    def _ensembled(self, tensordict: TensorDictBase, chunk: torch.Tensor) -> torch.Tensor:
+        """Keep ``chunk`` [rows, m, A] as age 0 of the plans; -> [rows, A] the weighted mean of
+        every kept plan's prediction for this keyframe (module docstring)."""
+        rows, m = chunk.shape[:2]
+        started = self._episode_starts(tensordict, rows).to(chunk.device)
+        if self._past is None or self._past.shape[0] != rows:
+            self._past = chunk.new_zeros((rows, m, *chunk.shape[1:]))
+            self._valid = torch.zeros(rows, m, dtype=torch.bool, device=chunk.device)
+        self._past = torch.roll(self._past, 1, dims=1)
+        self._valid = torch.roll(self._valid, 1, dims=1)
+        self._past[:, 0], self._valid[:, 0] = chunk, True
+        self._valid[started, 1:] = False
+        ages = torch.arange(m, device=chunk.device)
+        predictions = self._past[:, ages, ages]  # [rows, m ages, A]: each plan's for now
+        weights = torch.exp(self.ensemble * ages.to(chunk.dtype)) * self._valid
+        weights = (weights / weights.sum(1, keepdim=True)).unsqueeze(-1)
+        per_arm = predictions.unflatten(-1, (-1, 8))  # position 3, quaternion 4, gripper 1
+        quaternions = per_arm[..., 3:7]
+        flip = (quaternions * quaternions[:, :1]).sum(-1, keepdim=True) < 0  # vs the newest
+        aligned = torch.cat(
+            [per_arm[..., :3], torch.where(flip, -quaternions, quaternions), per_arm[..., 7:]], -1
+        )
+        mean = (aligned.flatten(-2) * weights).sum(1).unflatten(-1, (-1, 8))
+        quaternion = torch.nn.functional.normalize(mean[..., 3:7], dim=-1)
+        return torch.cat([mean[..., :3], quaternion, mean[..., 7:]], dim=-1).flatten(-2)
+
     def _plan(self, tensordict: TensorDictBase, flat: TensorDictBase, home) -> torch.Tensor:
         """Sample new chunks for the rows that need one; -> [rows] keyframe index to execute."""
         rows = flat.shape[0]
         if self.n_execute == 1 or self._chunk is None or self._chunk.shape[0] != rows:
-            if self.n_execute > 1 and IS_INIT not in tensordict.keys():
-                raise KeyError(
-                    f"n_execute={self.n_execute} needs {IS_INIT!r} to know where episodes start "
-                    "(append torchrl's InitTracker() to the env)"
-                )
+            if self.n_execute > 1:
+                self._episode_starts(tensordict, rows)
             need = torch.ones(rows, dtype=torch.bool)
         else:
-            started = tensordict.get(IS_INIT).reshape(rows).cpu()
-            need = started | (self._next >= self.n_execute)
+            need = self._episode_starts(tensordict, rows) | (self._next >= self.n_execute)
         if need.all():
             chunk, joints = self._sample(flat)
             self._chunk = chunk.to(home)
@@ -120,7 +176,10 @@ class KStarActor(TensorDictModuleBase):
         rows = torch.arange(len(step))
         chunk = self._chunk.reshape(*batch, *self._chunk.shape[1:])
         tensordict.set("action_chunk", chunk)
-        action = self._chunk[rows, step].reshape(*batch, -1)
+        if self.ensemble is not None:
+            action = self._ensembled(tensordict, self._chunk).reshape(*batch, -1)
+        else:
+            action = self._chunk[rows, step].reshape(*batch, -1)
         joints = self._joints
         if joints is not None:
             tensordict.set("predicted_joint_pos", joints.reshape(*batch, *joints.shape[1:]))

@@ -8,6 +8,8 @@ first_seed: 100000
 steps: null           # sampling steps (default: the model's config)
 sampler: null         # ddpm or ddim (default: the model's config)
 n_execute: 1          # keyframes of each predicted chunk executed before sampling again
+ensemble: null        # ACT's temporal ensembling weight k (e.g. 0.01): average every chunk's
+                      # prediction for the keyframe (replans at each; n_execute 1)
 ik_posture: false     # seed the controller's IK with the joint head's predicted angles
 video_episodes: 2
 ema: true

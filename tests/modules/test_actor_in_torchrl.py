@@ -71,3 +71,50 @@ def test_executing_two_keyframes_of_a_chunk_samples_half_as_often():
         KStarActor(model, n_execute=2)(policy_env("lift_ball", history=2).reset(seed=0))
     with pytest.raises(ValueError, match=r"n_execute must be in 1\.\.3"):
         KStarActor(model, n_execute=4)
+
+
+def test_temporal_ensembling_averages_every_plan_made_for_this_keyframe():
+    """``ensemble=k``: a plan every keyframe; the executed keyframe is ACT's weighted mean of the
+    predictions for it (weights exp(-k i), i = 0 the oldest), quaternions renormalised; an
+    episode start forgets the older plans."""
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu(chunk=3)).eval()
+    k = 0.5
+    actor = KStarActor(model, ensemble=k)
+    env = policy_env("lift_ball", history=2, max_episode_steps=4)
+    env.append_transform(InitTracker())
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        rollout = env.rollout(3, actor)
+    chunks, actions = rollout["action_chunk"], rollout["action"]
+
+    def act_mean(predictions):  # ACT's rule, oldest first; quaternions signed as the newest
+        stacked = torch.stack(predictions).unflatten(-1, (2, 8)).clone()
+        quaternions = stacked[..., 3:7]
+        flip = (quaternions * quaternions[-1]).sum(-1, keepdim=True) < 0
+        stacked[..., 3:7] = torch.where(flip, -quaternions, quaternions)
+        weights = torch.exp(-k * torch.arange(len(predictions), dtype=torch.float32))
+        return (stacked.flatten(-2) * (weights / weights.sum())[:, None]).sum(0)
+
+    expected = [
+        [chunks[0, 0]],
+        [chunks[0, 1], chunks[1, 0]],
+        [chunks[0, 2], chunks[1, 1], chunks[2, 0]],
+    ]
+    for t, predictions in enumerate(expected):
+        mean = act_mean(predictions).unflatten(-1, (2, 8))
+        got = actions[t].unflatten(-1, (2, 8))
+        torch.testing.assert_close(got[:, :3], mean[:, :3])  # positions
+        torch.testing.assert_close(got[:, 7], mean[:, 7])  # grippers
+        torch.testing.assert_close(got[:, 3:7].norm(dim=-1), torch.ones(2))
+        quaternion = torch.nn.functional.normalize(mean[:, 3:7], dim=-1)
+        torch.testing.assert_close(got[:, 3:7], quaternion)
+    assert not torch.allclose(actions[2], chunks[2, 0])  # the mean, not the newest plan
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        after = env.rollout(1, actor, auto_reset=True)  # a reset: only the new plan counts
+    torch.testing.assert_close(after["action"][0], after["action_chunk"][0, 0])
+    with pytest.raises(ValueError, match="n_execute must be 1"):
+        KStarActor(model, n_execute=2, ensemble=0.01)
+    with pytest.raises(ValueError, match="ensemble must be a finite weight"):
+        KStarActor(model, ensemble=-1.0)
+    with pytest.raises(KeyError, match="ensemble needs 'is_init'"):
+        KStarActor(model, ensemble=0.01)(policy_env("lift_ball", history=2).reset(seed=0))
