@@ -19,6 +19,7 @@ TCP_POSE = "tcp_pose"
 OBJECT_STATE = "object_state"
 GRIPPER_COMMAND = "gripper_command"
 TIME = "time"
+EPISODE = "episode"  # a store frame's episode index (computed; TorchRL's trajectory key)
 KEYFRAME_ENDS = "keyframe_ends"  # a dense trajectory's keyframe boundaries (and the store's)
 
 # image modalities: (modality, camera) keys

@@ -52,7 +52,7 @@ from kstar_rl.data.validation import (
     committed_episode_ends,
     undecodable_chunks,
 )
-from kstar_rl.keys import GRIPPER_COMMAND, IMAGE_MODALITIES, JOINT_POS, JOINT_VEL
+from kstar_rl.keys import EPISODE, GRIPPER_COMMAND, IMAGE_MODALITIES, JOINT_POS, JOINT_VEL
 
 MODES = ("r", "a", "w")
 DEFAULT_CACHE_BYTES = 256 << 20
@@ -467,6 +467,7 @@ class ZarrStorage(Storage):
         """
         self._require_writable()
         arrays = _as_arrays(frames)
+        arrays.pop(EPISODE, None)  # computed by the store (`get`), not data: frames it returned
         length = _common_length(arrays)
         self._check_episode(arrays)
         if keyframes is None:
@@ -576,20 +577,35 @@ class ZarrStorage(Storage):
         return self._length
 
     def get(self, index) -> TensorDict:
+        """The frames at ``index``, plus ``episode`` (int64: each frame's episode index,
+        computed from the episode ends, not stored): TorchRL's default trajectory key, so
+        ``SliceSampler(num_slices=...)`` samples within episodes."""
         if self._cached is not None and _is_integer_tensor(index):
             # the sampler's hot path: index the in-memory TensorDict directly
             n = len(self)
             if index.numel() and (int(index.min()) < -n or int(index.max()) >= n):
                 raise IndexError(f"rows {index.min()}..{index.max()} out of range for {n} frames")
-            return self._gather(index.reshape(-1) % max(n, 1), index.shape)
+            rows = index.reshape(-1) % max(n, 1)
+            return self._with_episode(self._gather(rows, index.shape), rows, index.shape)
         rows, shape = self._rows(index)
         if self._cached is not None:
-            return self._gather(torch.as_tensor(rows), shape)
+            if shape == (len(self),) and np.array_equal(rows, np.arange(len(self))):
+                whole = self._cached.copy()  # storage[:] (SliceSampler's scan): no data copied
+                return self._with_episode(whole, torch.as_tensor(rows), shape)
+            frames = self._gather(torch.as_tensor(rows), shape)
+            return self._with_episode(frames, torch.as_tensor(rows), shape)
         unique, inverse = np.unique(rows, return_inverse=True)
         values = {}
         for path, array in self._arrays.items():
             values[path] = np.take(self._reader.read(path, array, unique), inverse, axis=0)
-        return _to_tensordict(values, (len(rows),)).reshape(shape)
+        frames = _to_tensordict(values, (len(rows),)).reshape(shape)
+        return self._with_episode(frames, torch.as_tensor(rows), shape)
+
+    def _with_episode(self, frames: TensorDict, rows: torch.Tensor, shape) -> TensorDict:
+        ends = torch.as_tensor(self._ends, dtype=torch.int64)
+        episode = torch.searchsorted(ends, rows.to(torch.int64), right=True)
+        frames.set(EPISODE, episode.reshape(tuple(shape)))
+        return frames
 
     def _gather(self, rows: torch.Tensor, shape: tuple[int, ...]) -> TensorDict:
         """Rows of the in-memory copy; ``index_select`` is ~30x faster than fancy indexing
@@ -614,6 +630,7 @@ class ZarrStorage(Storage):
         if len(rows) and rows.max() >= len(self):
             raise StoreError(f"cannot write across the end of the store ({len(self)} rows)")
         arrays = _as_arrays(data)
+        arrays.pop(EPISODE, None)  # computed, not written
         self._check_episode(arrays)
         for path, value in arrays.items():
             self._arrays[path].set_orthogonal_selection((rows,), value)

@@ -366,3 +366,30 @@ def test_a_replay_buffer_dump_loads_into_its_own_store_and_refuses_another(tmp_p
     (shrunk / "storage" / "zarr_storage.json").write_text(json.dumps(saved))
     with pytest.raises(StoreError, match="the checkpoint saw 2 episodes"):
         keyframe_replay_buffer(stores["b"], observation_keys=keys).loads(shrunk)
+
+
+def test_the_default_slice_sampler_samples_within_episodes(tmp_path):
+    """Each frame carries its episode index (TorchRL's default trajectory key), so a plain
+    ``SliceSampler(num_slices=...)`` works on a store, cached or lazy, and no slice crosses
+    an episode boundary."""
+    path = str(tmp_path / "s.zarr")
+    rng = np.random.default_rng(0)
+    episodes = [synthetic_episode(rng, length) for length in (30, 12, 25)]
+    for k, frames in enumerate(episodes):
+        frames["time"] = np.full(len(frames["time"]), k, dtype=np.float64)  # the writer's index
+    _write(path, episodes)
+    for cached in (True, False):
+        rb = TensorDictReplayBuffer(
+            storage=ZarrStorage(path, cache=cached),
+            sampler=SliceSampler(num_slices=4),
+            batch_size=40,
+            collate_fn=as_batch,
+        )
+        batch = rb.sample().reshape(4, 10)
+        assert torch.equal(batch["episode"], batch["time"].to(torch.int64))
+        assert (batch["episode"] == batch["episode"][:, :1]).all()  # within one episode
+    storage = ZarrStorage(path, cache=True)
+    assert storage[:]["episode"].tolist() == [0] * 30 + [1] * 12 + [2] * 25
+    again = ZarrStorage(str(tmp_path / "t.zarr"), mode="w", attributes=ATTRIBUTES)
+    again.append_episode(storage[30:42], keyframes=np.array([11]))  # a sample's column dropped
+    assert "episode" not in again.keys
