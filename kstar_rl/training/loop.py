@@ -15,6 +15,7 @@ import dataclasses
 import json
 import math
 import time
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -86,7 +87,7 @@ class Run:
 
 def open_stores(settings: TrainSettings) -> tuple[list[ZarrStorage], str, int]:
     """The training stores, their common robot and object count (a mismatch is an error)."""
-    stores = [ZarrStorage(path, cache=True) for path in settings.stores]
+    stores = [ZarrStorage(path, cache=settings.cache) for path in settings.stores]
     robots = {s.attributes["robot"] for s in stores}
     if len(robots) != 1:
         raise ValueError(f"the stores hold different robots {sorted(robots)}: train one at a time")
@@ -166,6 +167,8 @@ def build_run(settings: TrainSettings) -> Run:
                 anchor_last=settings.anchor_last,
                 held_out=episodes if split == "train" else (),
                 only=episodes if split == "validation" else None,
+                cache=settings.cache,
+                prefetch=(settings.prefetch or None) if split == "train" else None,
             )
             for storage, transforms, episodes in zip(stores, per_store, held_out, strict=True)
         ]
@@ -234,16 +237,28 @@ def restore(run: Run, path: str | Path) -> None:
         torch.cuda.set_rng_state(state["cuda_rng"], run.device)
 
 
-def train_step(run: Run, batch) -> dict:
-    """One optimiser update on ``batch``; returns the loss terms (detached)."""
-    with autocast(run.device, run.settings.precision):
-        losses = run.trainer(batch.to(run.device, non_blocking=True))
-        total = losses["loss_diffusion"] + losses["loss_kinematic"]
-    value = total.item()
-    if not math.isfinite(value):
-        raise FloatingPointError(f"loss is {value} at step {run.step}: stopping before it spreads")
+def train_step(run: Run, batches: TensorDictBase | list[TensorDictBase]) -> dict:
+    """One optimiser update on ``batches``: a batch, or the micro-batches of a gradient
+    accumulation (each loss divided by their count: the update of their mean; data-parallel
+    gradients are averaged over the ranks once, on the last); returns the mean loss terms."""
+    batches = list(batches) if isinstance(batches, list | tuple) else [batches]
     run.optimizer.zero_grad()
-    total.backward()
+    value, terms = 0.0, []
+    for k, batch in enumerate(batches):
+        last = k == len(batches) - 1
+        quiet = run.trainer.no_sync() if run.context.enabled and not last else nullcontext()
+        with quiet:
+            with autocast(run.device, run.settings.precision):
+                losses = run.trainer(batch.to(run.device, non_blocking=True))
+                total = (losses["loss_diffusion"] + losses["loss_kinematic"]) / len(batches)
+            if not math.isfinite(total.item()):
+                raise FloatingPointError(
+                    f"loss is {total.item() * len(batches)} at step {run.step}: stopping before "
+                    "it spreads"
+                )
+            total.backward()
+        value += total.item()
+        terms.append(losses)
     if run.settings.grad_clip_norm is not None:
         torch.nn.utils.clip_grad_norm_(run.model.parameters(), run.settings.grad_clip_norm)
     run.optimizer.step()
@@ -251,7 +266,7 @@ def train_step(run: Run, batch) -> dict:
     run.ema.update_parameters(run.model)
     run.step += 1
     run.losses.append((run.step, value))
-    return {k: losses[k].detach() for k in LOGGED}
+    return {k: torch.stack([t[k].detach() for t in terms]).mean(0) for k in LOGGED}
 
 
 def save(run: Run, name: str) -> Path:
@@ -360,7 +375,7 @@ def train(settings: TrainSettings) -> dict:
     )
     run.model.train()
     while run.step < last:
-        losses = train_step(run, run.buffer.sample())
+        losses = train_step(run, [run.buffer.sample() for _ in range(settings.grad_accumulation)])
         step = run.step
         bar.update(1)
         if step % settings.log_every == 0 or step == settings.steps:

@@ -62,6 +62,13 @@ class TrainSettings:
     warmup_steps: int | None = None
     ema_decay: float | None = None
     grad_clip_norm: float | None = None  # clip the gradients' total norm to this (None: off)
+    # micro-batches of batch_size per update: the update is that of their mean (effective batch
+    # batch_size x grad_accumulation x ranks)
+    grad_accumulation: int = 1
+    # decompress the stores into memory (fastest); False: lazy chunk reads (a store larger
+    # than memory, an object store), with ``prefetch`` batches sampled ahead by threads
+    cache: bool = True
+    prefetch: int = 0
     # episodes held out of each store (those of its highest seeds) for a validation loss
     validation_episodes: int = 0
     seed: int = 0
@@ -88,7 +95,7 @@ class TrainSettings:
         for name in PRESET_FIELDS:
             if getattr(self, name) is None:
                 setattr(self, name, getattr(preset, name))
-        for name in ("steps", "batch_size", "log_every", "checkpoint_every"):
+        for name in ("steps", "batch_size", "log_every", "checkpoint_every", "grad_accumulation"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
@@ -98,6 +105,7 @@ class TrainSettings:
             "eval_episodes",
             "eval_videos",
             "validation_episodes",
+            "prefetch",
         ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:

@@ -25,6 +25,9 @@ eval_every: 0         # evaluate the EMA policy every so many steps (0: never)
 eval_episodes: 10
 eval_videos: 1        # episodes of each of those evaluations filmed (<out_dir>/eval/step<N>/)
 validation_episodes: 0  # per store, the episodes of the highest seeds held out for a validation loss
+grad_accumulation: 1  # micro-batches per update (effective batch: batch_size x this x ranks)
+cache: true           # decompress the stores into memory; false: lazy reads (large or s3:// stores)
+prefetch: 0           # with cache=false: batches sampled ahead by background threads
 logger: csv           # csv, tensorboard, wandb (WANDB_MODE=offline works), mlflow: the extras of
                       # the same names; scalars and the evaluation videos go there
 resume: null          # a checkpoint path, or "latest" (out_dir/latest.pt)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import re
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -26,14 +27,23 @@ def store(tmp_path_factory):
     return path
 
 
+def free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
 def torchrun(store: str, out: Path, steps: int, *extra: str) -> str:
-    command = [
-        sys.executable,
-        "-m",
-        "torch.distributed.run",
-        "--standalone",
-        "--nproc_per_node",
-        "2",
+    """``recipes/train.py`` on two ranks as two machines run it: two torchrun agents
+    (``--nnodes 2``) of one process each, meeting at a c10d rendezvous on localhost
+    (docs/scaling.md)."""
+    endpoint = f"127.0.0.1:{free_port()}"
+    launchers = [
+        ["--nnodes", "2", "--nproc_per_node", "1", "--rdzv_backend", "c10d",
+         "--rdzv_endpoint", endpoint, "--rdzv_id", "kstar-test"]
+        for _ in range(2)
+    ]  # fmt: skip
+    arguments = [
         str(ROOT / "recipes" / "train.py"),
         f"store={store}",
         f"out_dir={out}",
@@ -47,16 +57,30 @@ def torchrun(store: str, out: Path, steps: int, *extra: str) -> str:
         *extra,
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}  # two processes on two cores
-    done = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
-    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-    return done.stdout
+    agents = [
+        subprocess.Popen(
+            [sys.executable, "-m", "torch.distributed.run", *launcher, *arguments],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for launcher in launchers
+    ]
+    printed = ""
+    for agent in agents:
+        stdout, stderr = agent.communicate(timeout=600)
+        assert agent.returncode == 0, stdout[-3000:] + stderr[-3000:]
+        printed += stdout
+    return printed
 
 
 @pytest.fixture(scope="module")
 def ddp_run(store, tmp_path_factory) -> tuple[Path, str]:
-    """One 4-step run of two ranks (its folder and what it printed), shared by the tests."""
+    """One 4-step run of two ranks on two "nodes" (two torchrun agents, a c10d rendezvous on
+    localhost), accumulating two micro-batches per update: its folder and what it printed."""
     out = tmp_path_factory.mktemp("ddp")
-    return out, torchrun(store, out, 4)
+    return out, torchrun(store, out, 4, "grad_accumulation=2")
 
 
 def test_two_ranks_train_identical_replicas_on_their_own_shards(ddp_run):

@@ -367,3 +367,31 @@ def test_another_suite_reuses_the_main_cell_and_evaluates_it_again(reproduced):
     assert origin["earlier_evaluations"] == [
         {k: results[0][k] for k in ("episodes", "success_rate", "success_ci95")}
     ]
+
+
+def test_gradient_accumulation_updates_with_the_mean_of_its_micro_batches(store, tmp_path):
+    """Two micro-batches accumulated give the mean of the gradients each gives alone (the same
+    batches, the same noise: the RNG is consumed in the same order)."""
+    torch.manual_seed(0)
+    run = build_run(settings(store, tmp_path / "alone", 1))
+    first, second = run.buffer.sample(), run.buffer.sample()
+
+    def frozen_run(out, accumulation):  # the gradients kept, no update
+        fresh = build_run(settings(store, tmp_path / out, 1, grad_accumulation=accumulation))
+        fresh.optimizer.step = lambda: None
+        torch.manual_seed(0)
+        return fresh
+
+    alone = frozen_run("separate", 1)
+    grads = []
+    for batch in (first, second):
+        train_step(alone, batch)
+        grads.append({n: p.grad.clone() for n, p in alone.model.named_parameters()})
+    g1, g2 = grads
+    together = frozen_run("together", 2)
+    logged = train_step(together, [first, second])
+    for name, p in together.model.named_parameters():
+        torch.testing.assert_close(p.grad, (g1[name] + g2[name]) / 2, msg=name)
+    assert logged["loss_diffusion"].ndim == 0 and together.step == 1
+    with pytest.raises(ValueError, match="grad_accumulation must be an integer >= 1"):
+        settings(store, tmp_path / "bad", 1, grad_accumulation=0)
