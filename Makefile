@@ -7,7 +7,7 @@ PIP := $(PY) -m pip
 # The CPU build of torch, installed before anything that depends on torch; a bare `torch`
 # requirement would otherwise pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
-EXTRAS ?= aloha,lerobot,tensorboard,wandb,mlflow,s3,dev
+EXTRAS ?= aloha,lerobot,tensorboard,wandb,mlflow,s3,ray,dev
 STAMP := $(VENV)/.kstar-rl-installed
 export MUJOCO_GL ?= egl
 

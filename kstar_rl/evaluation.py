@@ -54,6 +54,7 @@ from kstar_rl.transforms import InstructionFeatures, KeyframeHistory, frame_rank
 
 EVAL_SEED_OFFSET = 100_000
 COLLECTORS = ("sync", "multisync")
+BACKENDS = ("local", "ray")
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -355,6 +356,8 @@ def evaluate(
     device: str | torch.device | None = None,
     n_execute: int = 1,
     ensemble: float | None = None,
+    backend: str = "local",
+    address: str | None = None,
 ) -> EvaluationReport:
     """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
     through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
@@ -364,7 +367,9 @@ def evaluate(
     (`IKPostureInAction`; no effect for a policy without the kinematic module).
     ``n_execute``: keyframes of each predicted chunk executed before sampling again
     (`KStarActor`; 1 replans at every keyframe); ``ensemble=k``: ACT's temporal ensembling of
-    the overlapping chunks (`KStarActor`).
+    the overlapping chunks (`KStarActor`). ``backend="ray"`` shards the seeds over ``workers``
+    Ray tasks on the cluster at ``address`` (`kstar_rl.ray_evaluation`; the same per-episode
+    results; a dead worker's shard is run again).
 
     The envs render what the policy observes (``model.config.observation``: its cameras, at
     its image size and modalities) and, with language on, carry the feature of ``task``'s
@@ -379,7 +384,18 @@ def evaluate(
     float rounding in batched layers).
     """
     _check_arguments(task, episodes, workers, collector, sampler, task_options)
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     task_options = dict(task_options or {})
+    if backend == "ray":
+        from kstar_rl.ray_evaluation import evaluate_on_ray
+
+        return evaluate_on_ray(
+            model, task, episodes, first_seed, workers, video_episodes, out_dir, address,
+            progress, steps=steps, collector=collector, sampler=sampler,
+            task_options=task_options, ik_posture=ik_posture, n_execute=n_execute,
+            ensemble=ensemble,
+        )  # fmt: skip
     if device is not None:
         model = model.to(resolve_device(device))
     started = time.perf_counter()

@@ -3,6 +3,8 @@
     python recipes/collect_demos.py 'tasks=[lift_ball,push_box]' episodes=100 workers=2
     python recipes/collect_demos.py 'tasks=[lift_ball]' 'cameras=[front]' image_size=64
     python recipes/collect_demos.py 'tasks=[lift_ball]' preset=image_cpu   # what it observes
+    python recipes/collect_demos.py 'tasks=[lift_ball]' out=s3://bucket/demos \
+        hydra.run.dir=outputs/collect   # an object store (docs/scaling.md)
 
 Settings: recipes/config/collect_demos.yaml (hydra). Each task goes to ``<out>/<task>.zarr``.
 Rerunning the same command after an interruption resumes: committed episodes stay, and
@@ -50,8 +52,9 @@ SETTINGS = {
 def main(cfg: DictConfig) -> None:
     check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "collect_demos")
     tasks = list(cfg.tasks)
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    remote = "://" in str(cfg.out)  # an object-store URL (s3://bucket/demos): no folder to make
+    if not remote:
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
     for task in tasks:
         common = dict(
             first_seed=int(cfg.first_seed),
@@ -71,7 +74,9 @@ def main(cfg: DictConfig) -> None:
                 points=bool(cfg.points),
                 **common,
             )
-        store = out / f"{task}.zarr"
+        store = (
+            f"{str(cfg.out).rstrip('/')}/{task}.zarr" if remote else Path(cfg.out) / f"{task}.zarr"
+        )
         with tqdm(total=config.episodes, desc=task, disable=not cfg.progress, unit="ep") as bar:
 
             def progress(committed: int, failed: int, bar=bar) -> None:

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from kstar_rl.checkpoints import checkpoint_stores
 from kstar_rl.data import ZarrStorage
 from kstar_rl.envs.tasks import TASKS
-from kstar_rl.evaluation import COLLECTORS, evaluate
+from kstar_rl.evaluation import BACKENDS, COLLECTORS, evaluate
 from kstar_rl.modules.config import SAMPLERS
 from kstar_rl.pretrained import is_pretrained_folder, pretrained_tasks
 from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, SEED, Setting, check_settings
@@ -48,6 +48,8 @@ SETTINGS = {
     "ik_posture": FLAG,
     "n_execute": COUNT,
     "ensemble": Setting(float, minimum=0, nullable=True),
+    "backend": Setting(str, choices=BACKENDS),
+    "address": Setting(str, nullable=True),
     "video_episodes": Setting(int, minimum=0),
     "ema": FLAG,
     "workers": COUNT,
@@ -95,6 +97,8 @@ def evaluate_task(cfg: DictConfig, model, task: str) -> None:
             ik_posture=cfg.ik_posture,
             n_execute=cfg.n_execute,
             ensemble=cfg.ensemble,
+            backend=cfg.backend,
+            address=cfg.address,
         )
     print(report.table())
     print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")

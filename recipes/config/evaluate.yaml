@@ -10,6 +10,8 @@ sampler: null         # ddpm or ddim (default: the model's config)
 n_execute: 1          # keyframes of each predicted chunk executed before sampling again
 ensemble: null        # ACT's temporal ensembling weight k (e.g. 0.01): average every chunk's
                       # prediction for the keyframe (replans at each; n_execute 1)
+backend: local        # local, or ray: the seeds sharded over Ray workers (docs/scaling.md)
+address: null         # with backend=ray: a cluster (auto, ray://host:10001); null: RAY_ADDRESS or local
 ik_posture: false     # seed the controller's IK with the joint head's predicted angles
 video_episodes: 2
 ema: true

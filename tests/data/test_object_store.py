@@ -6,6 +6,9 @@ endpoint and credentials come from the usual AWS environment variables."""
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,6 +22,7 @@ moto_server = pytest.importorskip("moto.server")
 s3fs = pytest.importorskip("s3fs")
 
 URL = "s3://demos/lift_ball.zarr"
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -48,8 +52,13 @@ def s3():
 
 
 def test_collect_into_s3_train_lazily_from_it(s3, tmp_path):
-    report = collect(URL, CollectionConfig("lift_ball", 2))
-    assert report.committed == 2
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "collect_demos.py"), "tasks=[lift_ball]",
+         "episodes=2", "out=s3://demos", f"hydra.run.dir={tmp_path / 'hydra'}", "progress=false"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "2 episodes in s3://demos/lift_ball.zarr" in done.stdout
     remote = ZarrStorage(URL)
     assert remote.n_episodes == 2 and remote.verify() == []
     local = str(tmp_path / "local.zarr")

@@ -1,0 +1,73 @@
+"""Evaluation on Ray: two local workers give the local backend's per-episode results for the
+same seeds, with one worker process killed mid-evaluation (its shard runs again: every episode
+reported once)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from kstar_rl.evaluation import evaluate
+from kstar_rl.modules import KStarConfig, KStarDiffuser
+from kstar_rl.ray_evaluation import shards
+
+ray = pytest.importorskip("ray")
+
+
+def shard_processes() -> list[int]:
+    """PIDs of the Ray workers running an evaluation shard (Ray titles a busy worker's process
+    ``ray::<task>``)."""
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if (entry / "cmdline").read_bytes().startswith(b"ray::_evaluate_shard"):
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids
+
+
+def test_shards_cover_the_seeds_once():
+    assert shards(100, 5, 2) == [(100, 3), (103, 2)]
+    assert shards(0, 1, 4) == [(0, 1)]
+
+
+@pytest.mark.slow  # Ray's start and its workers' imports: a minute; .ci/run runs it after make test
+def test_ray_results_equal_the_local_ones_with_a_worker_killed(tmp_path):
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu()).eval()
+    kwargs = dict(episodes=2, video_episodes=0, steps=2)
+    local = evaluate(model, "lift_ball", workers=1, **kwargs)
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    killed = []
+
+    def kill_one():  # as soon as a shard runs, kill its worker process
+        deadline = time.time() + 400
+        while time.time() < deadline and not killed:
+            pids = shard_processes()
+            if pids:
+                time.sleep(1.0)  # mid-episode
+                os.kill(pids[0], signal.SIGKILL)
+                killed.append(pids[0])
+            time.sleep(0.2)
+
+    killer = threading.Thread(target=kill_one, daemon=True)
+    killer.start()
+    try:
+        on_ray = evaluate(model, "lift_ball", workers=2, backend="ray", out_dir=tmp_path, **kwargs)
+    finally:
+        ray.shutdown()
+    killer.join(timeout=1)
+    assert killed, "no shard was seen running"
+    assert [e.seed for e in on_ray.episodes] == [e.seed for e in local.episodes]
+    assert on_ray.episodes == local.episodes  # success, keyframes, IK, collisions per episode
+    assert (tmp_path / "lift_ball_evaluation.json").is_file()
+    with pytest.raises(ValueError, match="backend must be one of"):
+        evaluate(model, "lift_ball", episodes=1, backend="dask")
