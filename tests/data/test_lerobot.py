@@ -253,6 +253,7 @@ def test_a_bad_episode_is_recorded_and_the_others_import(source, tmp_path):
         bad.joint_pos.read({"observation.state": np.zeros((3, 16))})
 
 
+@pytest.mark.slow  # a recipe subprocess; the functions it calls are tested above
 def test_the_recipe_imports_an_exported_dataset(source, tmp_path):
     recipe = Path(__file__).parents[2] / "recipes" / "lerobot.py"
     dataset, back = export_lerobot(source, tmp_path / "dataset"), tmp_path / "back.zarr"
