@@ -45,6 +45,8 @@ SETTINGS = {
     "points": FLAG,
     "progress": FLAG,
     "keep_arm_contact": FLAG,
+    "backend": Setting(str, choices=("local", "ray")),
+    "address": Setting(str, nullable=True),
 }
 
 
@@ -60,6 +62,8 @@ def main(cfg: DictConfig) -> None:
             first_seed=int(cfg.first_seed),
             workers=int(cfg.workers),
             keep_arm_contact=bool(cfg.keep_arm_contact),
+            backend=cfg.backend,
+            address=cfg.address,
         )
         if cfg.preset is not None:  # record exactly what the preset's policy observes
             observation = PRESETS[cfg.preset].model().observation

@@ -41,6 +41,10 @@ class CollectionConfig:
     # an expert episode whose arms touched each other is not a demonstration to imitate: it is
     # refused like a failure (its seed and keyframe recorded); True keeps such episodes
     keep_arm_contact: bool = False
+    # "local": ``workers`` spawned processes; "ray": ``workers`` Ray actors on the cluster at
+    # ``address`` (Ray's multiprocessing Pool; this process still writes the store)
+    backend: str = "local"
+    address: str | None = None
 
     @classmethod
     def for_policy(cls, task: str, episodes: int, observation: PolicyObservation, **kw):
@@ -117,6 +121,8 @@ def collect(
         raise ValueError(
             f"episodes must be >= 0 and workers >= 1, got {config.episodes}, {config.workers}"
         )
+    if config.backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {config.backend!r}")
     started = time.perf_counter()
     storage = ZarrStorage(store, mode="a", attributes=store_attributes(config.task))
     if storage.attributes["task"] != config.task:
@@ -127,7 +133,7 @@ def collect(
     known_failures = {int(s): r for s, r in history.get("failed_seeds", {}).items()}
     done = set(storage.episode_seeds.tolist()) | set(known_failures)
     report = CollectionReport(committed=storage.n_episodes, added=0)
-    pool = _pool(config.workers)
+    pool = _pool(config)
     try:
         for _ in range(MAX_ROUNDS):
             needed = config.episodes - storage.n_episodes
@@ -183,8 +189,18 @@ def _untried(first: int, done: set[int], count: int) -> Iterator[int]:
         seed += 1
 
 
-def _pool(workers: int):
-    if workers == 1:
+def _pool(config: CollectionConfig):
+    """The rollout workers: none for one local worker (this process), spawned processes, or
+    Ray actors. Every episode comes back here and this process alone writes the store, so
+    the store's crash safety does not depend on where the rollouts ran."""
+    if config.backend == "ray":
+        from kstar_rl.ray_evaluation import connect
+
+        connect(config.address, config.workers)
+        from ray.util.multiprocessing import Pool
+
+        return Pool(processes=config.workers)
+    if config.workers == 1:
         return None
     # spawn: each worker starts its own MuJoCo / GL state instead of inheriting the parent's
-    return multiprocessing.get_context("spawn").Pool(workers)
+    return multiprocessing.get_context("spawn").Pool(config.workers)

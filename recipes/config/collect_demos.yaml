@@ -3,7 +3,9 @@ tasks: [lift_ball, push_box, handover_item_easy, pick_laptop, sweep_dustpan,
         aloha_handover_item_easy, aloha_lift_plate]
 episodes: 100         # successful episodes per task
 out: data/demos       # each task goes to <out>/<task>.zarr
-workers: 1            # rollout processes
+workers: 1            # rollout processes (or Ray actors)
+backend: local        # local processes, or ray: Ray actors on the cluster at address
+address: null         # with backend=ray: auto, ray://head:10001; null: RAY_ADDRESS or a local Ray
 first_seed: 0         # seeds are tried upward from here (evaluation uses 100000+)
 preset: null          # cpu, image_cpu or paper: record what that policy observes (the
                       # four settings below are then ignored)

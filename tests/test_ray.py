@@ -1,6 +1,6 @@
-"""Evaluation on Ray: two local workers give the local backend's per-episode results for the
-same seeds, with one worker process killed mid-evaluation (its shard runs again: every episode
-reported once)."""
+"""Ray: collection on two actors writes the same store as a local one, and two evaluation
+workers give the local backend's per-episode results for the same seeds, with one worker
+process killed mid-evaluation (its shard runs again: every episode reported once)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,12 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
+from kstar_rl.data import ZarrStorage
+from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, KStarDiffuser
 from kstar_rl.ray_evaluation import shards
@@ -71,3 +74,30 @@ def test_ray_results_equal_the_local_ones_with_a_worker_killed(tmp_path):
     assert (tmp_path / "lift_ball_evaluation.json").is_file()
     with pytest.raises(ValueError, match="backend must be one of"):
         evaluate(model, "lift_ball", episodes=1, backend="dask")
+
+
+@pytest.mark.slow  # Ray's start; .ci/run runs it after make test
+def test_collection_on_ray_writes_the_local_store(tmp_path):
+    """Rollouts on two Ray actors, the store written here: the same episodes, seeds and
+    keyframes as a local collection."""
+    local, remote = str(tmp_path / "local.zarr"), str(tmp_path / "ray.zarr")
+    collect(local, CollectionConfig("lift_ball", 2))
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        report = collect(remote, CollectionConfig("lift_ball", 2, workers=2, backend="ray"))
+    finally:
+        ray.shutdown()
+    assert report.committed == 2
+    a, b = ZarrStorage(local), ZarrStorage(remote)
+    assert sorted(b.episode_seeds.tolist()) == sorted(a.episode_seeds.tolist())
+    order = np.argsort(b.episode_seeds)
+    for episode_b, episode_a in zip(order, np.argsort(a.episode_seeds), strict=True):
+        sa, ea = a.episode_bounds(int(episode_a))
+        sb, eb = b.episode_bounds(int(episode_b))
+        np.testing.assert_array_equal(
+            b.get(torch.arange(sb, eb))["joint_pos"].numpy(),
+            a.get(torch.arange(sa, ea))["joint_pos"].numpy(),
+        )
+        np.testing.assert_array_equal(
+            b.keyframes(int(episode_b)) - sb, a.keyframes(int(episode_a)) - sa
+        )
