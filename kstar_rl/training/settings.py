@@ -66,7 +66,8 @@ class TrainSettings:
     # batch_size x grad_accumulation x ranks)
     grad_accumulation: int = 1
     # decompress the stores into memory (fastest); False: lazy chunk reads (a store larger
-    # than memory, an object store), with ``prefetch`` batches sampled ahead by threads
+    # than memory, an object store), with ``prefetch`` batches sampled ahead by threads (which
+    # share the global RNG: a run with prefetch is not bit-for-bit repeatable)
     cache: bool = True
     prefetch: int = 0
     # episodes held out of each store (those of its highest seeds) for a validation loss
