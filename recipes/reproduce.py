@@ -103,6 +103,7 @@ SETTINGS = {
     "episodes": COUNT,
     "eval_every": Setting(int, minimum=0),
     "eval_episodes": COUNT,
+    "eval_videos": Setting(int, minimum=0),
     "workers": COUNT,
     "anchor_last": FLAG,
     "progress": FLAG,
@@ -206,6 +207,7 @@ def run_cell(
         progress=cfg.progress,
         eval_every=cfg.eval_every,
         eval_episodes=cfg.eval_episodes,
+        eval_videos=cfg.eval_videos,
         anchor_last=cfg.anchor_last,
         model=overrides,
     )

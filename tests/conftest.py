@@ -34,6 +34,19 @@ def tiny_clip(tmp_path_factory):
     return save_tiny_clip(tmp_path_factory.mktemp("tiny-clip"))
 
 
+@pytest.fixture(scope="session")
+def image_lift_ball_store(tmp_path_factory):
+    """Two lift_ball demonstrations recorded as the 16 px image policy observes them (read
+    only: the image-path and LeRobot tests share it)."""
+    from tiny_image import tiny_image_observation
+
+    from kstar_rl.data.collection import CollectionConfig, collect
+
+    path = str(tmp_path_factory.mktemp("image-lift-ball") / "lift_ball.zarr")
+    collect(path, CollectionConfig.for_policy("lift_ball", 2, tiny_image_observation()))
+    return path
+
+
 # MuJoCo writes warnings (e.g. attaching a model with uncompiled keyframes) to MUJOCO_LOG.TXT in
 # the working directory; a suite run that leaves one behind fails.
 _MUJOCO_LOG = "MUJOCO_LOG.TXT"

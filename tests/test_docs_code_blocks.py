@@ -23,7 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").rglob("*.md"))]
 # (document, first line of the block's code) -> {text in the block: what runs instead}
 SMALL = {
-    ("README.md", "import torch"): {"episodes=20, workers=2": "episodes=2, workers=2"},
+    # one worker here; two spawned workers (what the block's guard is for) under test-all
+    ("README.md", "import torch"): {"episodes=20, workers=2": "episodes=1, workers=1"},
     ("docs/policy.md", "from kstar_rl.data.collection import CollectionConfig, collect"): {
         '"lift_ball", 100, seen': '"lift_ball", 1, seen',
         'preset="image_cpu", device="auto"': (
@@ -61,9 +62,9 @@ def code_blocks() -> list[tuple[str, str, str]]:
     return out
 
 
-def runnable(document: str, code: str) -> str:
+def runnable(document: str, code: str, swaps: dict | None = None) -> str:
     first = code.strip().splitlines()[0]
-    for old, new in SMALL.get((document, first), {}).items():
+    for old, new in (swaps or SMALL).get((document, first), {}).items():
         assert old in code, f"{document}: the block starting {first!r} no longer has {old!r}"
         code = code.replace(old, new)
     return code
@@ -90,9 +91,10 @@ def project(tmp_path_factory):
     return folder
 
 
-def run_blocks(project: Path, blocks: list[tuple[str, str, str]], tmp_path: Path) -> dict:
+def run_blocks(project: Path, blocks: list, tmp_path: Path, swaps: dict | None = None) -> dict:
     listing, report = tmp_path / "blocks.json", tmp_path / "failures.json"
-    listing.write_text(json.dumps([(name, runnable(doc, code)) for doc, name, code in blocks]))
+    programs = [(name, runnable(doc, code, swaps)) for doc, name, code in blocks]
+    listing.write_text(json.dumps(programs))
     runner = tmp_path / "run_blocks.py"
     runner.write_text(RUNNER)
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
@@ -131,4 +133,15 @@ def test_the_docs_training_blocks_run(project, tmp_path):
     blocks = [b for b in code_blocks() if (b[0], b[2].strip().splitlines()[0]) in SLOW]
     assert len(blocks) == len(SLOW)
     failures = run_blocks(project, blocks, tmp_path)
+    assert not failures, "\n\n".join(f"{name}\n{trace}" for name, trace in failures.items())
+
+
+@pytest.mark.slow
+def test_the_readme_parts_block_runs_with_spawned_workers(project, tmp_path):
+    """The "Using the parts" block with two evaluation workers: spawned processes re-import
+    the script, which its ``__main__`` guard makes safe."""
+    key = ("README.md", "import torch")
+    blocks = [b for b in code_blocks() if (b[0], b[2].strip().splitlines()[0]) == key]
+    swaps = {key: {"episodes=20, workers=2": "episodes=2, workers=2"}}
+    failures = run_blocks(project, blocks, tmp_path, swaps)
     assert not failures, "\n\n".join(f"{name}\n{trace}" for name, trace in failures.items())

@@ -10,6 +10,7 @@ batch_size: 64
 episodes: 20
 eval_every: 1000       # success vs training step (the supplement's Figure C)
 eval_episodes: 10
+eval_videos: 0         # episodes of each training-time evaluation filmed (a table's runs: none)
 workers: 2
 anchor_last: false     # train on each demo's final state too (TrainSettings.anchor_last)
 progress: false

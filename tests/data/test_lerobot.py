@@ -14,7 +14,6 @@ import pytest
 import torch
 
 from kstar_rl.data import ZarrStorage
-from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.data.lerobot import (
     ColumnSlice,
     LeRobotFolder,
@@ -24,7 +23,6 @@ from kstar_rl.data.lerobot import (
     import_lerobot,
 )
 from kstar_rl.keys import ACTION, GRIPPER, GRIPPER_COMMAND, JOINT_POS, JOINT_VEL, TCP_POSE
-from kstar_rl.modules import KStarConfig, VisionConfig
 from kstar_rl.training import TrainSettings, train
 
 pa = pytest.importorskip("pyarrow")
@@ -32,9 +30,6 @@ pq = pytest.importorskip("pyarrow.parquet")
 av = pytest.importorskip("av")
 
 SIZE = 16
-OBSERVED = KStarConfig.image_cpu(
-    vision=VisionConfig(**{**vars(KStarConfig.image_cpu().vision), "image_size": SIZE})
-).observation
 OPEN_WIDTH = 0.04  # the foreign dataset's gripper unit: finger gap in metres
 
 
@@ -44,11 +39,9 @@ def everything(storage: ZarrStorage) -> dict:
 
 
 @pytest.fixture(scope="module")
-def source(tmp_path_factory):
-    """Two lift_ball demonstrations with 16 px RGB-D cameras."""
-    path = str(tmp_path_factory.mktemp("lerobot") / "lift_ball.zarr")
-    collect(path, CollectionConfig.for_policy("lift_ball", 2, OBSERVED))
-    return path
+def source(image_lift_ball_store):
+    """Two lift_ball demonstrations with 16 px RGB-D cameras (the shared session store)."""
+    return image_lift_ball_store
 
 
 def test_a_store_exported_and_imported_back_is_the_same_store(source, tmp_path):

@@ -51,6 +51,7 @@ def s3():
         server.stop()
 
 
+@pytest.mark.slow  # a recipe subprocess and a server: .ci/run runs it after make test
 def test_collect_into_s3_train_lazily_from_it(s3, tmp_path):
     done = subprocess.run(
         [sys.executable, str(ROOT / "recipes" / "collect_demos.py"), "tasks=[lift_ball]",

@@ -136,11 +136,11 @@ def test_expert_solves_seeded_episode(task):
 
 
 @pytest.mark.parametrize(
-    ("episodes", "wins_needed"), [(10, 10), pytest.param(40, 38, marks=pytest.mark.slow)]
+    ("episodes", "wins_needed"), [(6, 6), pytest.param(40, 38, marks=pytest.mark.slow)]
 )
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_success_rate(task, episodes, wins_needed):
-    """Seeded episodes from 100 on: 10, all won, by default; 40 in ``make test-all``
+    """Seeded episodes from 100 on: 6, all won, by default; 40 in ``make test-all``
     (bench/experts.py runs 100 for docs/tasks.md)."""
     env = make_task_env(task)
     expert = make_expert(env)

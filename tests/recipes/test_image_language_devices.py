@@ -9,6 +9,7 @@ import json
 import pytest
 import torch
 from tiny_clip import TEXT_DIM
+from tiny_image import tiny_image_observation
 
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.data.collection import CollectionConfig, collect
@@ -35,15 +36,13 @@ OBSERVED = KStarConfig.image_cpu(vision=VisionConfig(**{
 
 
 @pytest.fixture(scope="module")
-def stores(tmp_path_factory):
-    """Two lift_ball demonstrations and one of push_box (its episodes are twice as long),
-    recorded as the policy observes."""
-    folder = tmp_path_factory.mktemp("image-demos")
-    paths = {}
-    for task, episodes in (("lift_ball", 2), ("push_box", 1)):
-        paths[task] = str(folder / f"{task}.zarr")
-        collect(paths[task], CollectionConfig.for_policy(task, episodes, OBSERVED))
-    return paths
+def stores(tmp_path_factory, image_lift_ball_store):
+    """Two lift_ball demonstrations (shared with other tests) and one of push_box (its
+    episodes are twice as long), recorded as the policy observes."""
+    push_box = str(tmp_path_factory.mktemp("image-demos") / "push_box.zarr")
+    collect(push_box, CollectionConfig.for_policy("push_box", 1, OBSERVED))
+    assert tiny_image_observation() == OBSERVED  # the shared store records what this reads
+    return {"lift_ball": image_lift_ball_store, "push_box": push_box}
 
 
 def settings(store, out, tiny_clip, steps=3, **kw):

@@ -164,7 +164,7 @@ def _foreign(folder: LeRobotFolder, mapping: LeRobotMapping, rule: KeyframeRule)
             if mapping.gripper_command is not None
             else gripper
         )
-        for name, values in (("gripper", gripper), ("gripper_command", command_source)):
+        for name, values in ((GRIPPER, gripper), (GRIPPER_COMMAND, command_source)):
             if values.shape[1] != arms:
                 raise ValueError(f"{name} picks {values.shape[1]} values, expected {arms} arms")
         command = (command_source >= 0.5).astype(np.float64)

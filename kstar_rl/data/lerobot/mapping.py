@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from kstar_rl.keys import ACTION
+
 
 @dataclass(frozen=True)
 class ColumnSlice:
@@ -89,7 +91,7 @@ class LeRobotMapping:
             robot="aloha",
             joint_pos=ColumnSlice("observation.state", (*range(0, 6), *range(7, 13))),
             gripper=ColumnSlice("observation.state", (6, 13)),
-            gripper_command=ColumnSlice("action", (6, 13)),
+            gripper_command=ColumnSlice(ACTION, (6, 13)),  # LeRobot's column name is ours
             images={name: f"observation.images.{name}" for name in cameras},
             image_size=image_size,
             task=task,
