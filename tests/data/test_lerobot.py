@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tiny_image import tiny_image_settings
 
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.lerobot import (
@@ -23,7 +24,7 @@ from kstar_rl.data.lerobot import (
     import_lerobot,
 )
 from kstar_rl.keys import ACTION, GRIPPER, GRIPPER_COMMAND, JOINT_POS, JOINT_VEL, TCP_POSE
-from kstar_rl.training import TrainSettings, train
+from kstar_rl.training import train
 
 pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
@@ -199,30 +200,16 @@ def test_a_foreign_dataset_imports_with_fk_poses_and_keyframes_and_trains(source
         image_size=SIZE, patch_size=8, hidden=16, layers=1, heads=2, mlp=32, shift=2,
         cameras=["front"], use_depth=False,
     )  # fmt: skip
-    result = train(
-        TrainSettings(
-            store=str(store),
-            out_dir=str(tmp_path / "run"),
-            preset="image_cpu",
-            steps=3,
-            batch_size=4,
-            warmup_steps=1,
-            log_every=1,
-            checkpoint_every=100,
-            progress=False,
-            device="cpu",
-            eval_videos=0,
-            model={
-                "denoiser_hidden": 64,
-                "state_hidden": 32,
-                "fusion_hidden": 64,
-                "graph_hidden": 16,
-                "joint_head_hidden": 64,
-                "use_language": False,
-                "vision": tiny_vision,
-            },
-        )
-    )
+    model = {
+        "denoiser_hidden": 64,
+        "state_hidden": 32,
+        "fusion_hidden": 64,
+        "graph_hidden": 16,
+        "joint_head_hidden": 64,
+        "use_language": False,
+        "vision": tiny_vision,
+    }
+    result = train(tiny_image_settings(str(store), tmp_path / "run", model, eval_videos=0))
     losses = [value for _, value in result["losses"]]
     assert len(losses) == 3 and np.all(np.isfinite(losses))
 

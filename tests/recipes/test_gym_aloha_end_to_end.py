@@ -5,12 +5,13 @@ gym-aloha's success rule."""
 from __future__ import annotations
 
 import numpy as np
+from tiny_image import tiny_image_settings
 
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, VisionConfig
-from kstar_rl.training import TrainSettings, load_policy, train
+from kstar_rl.training import load_policy, train
 
 TASK = "aloha_transfer_cube"
 VISION = dict(image_size=16, patch_size=8, hidden=16, layers=1, heads=2, mlp=32, shift=2)
@@ -28,21 +29,7 @@ def test_transfer_cube_collects_trains_and_evaluates(tmp_path):
     assert storage.frame_shape(("rgb", "overhead")) == (16, 16, 3)
     lengths = np.diff(storage.episode_ends, prepend=0)
     assert np.all(lengths <= 301)  # reset + gym-aloha's 300 control steps at most
-    result = train(
-        TrainSettings(
-            store=store,
-            out_dir=str(tmp_path / "run"),
-            preset="image_cpu",
-            steps=3,
-            batch_size=4,
-            warmup_steps=1,
-            log_every=1,
-            checkpoint_every=100,
-            progress=False,
-            device="cpu",
-            model=MODEL,
-        )
-    )
+    result = train(tiny_image_settings(store, tmp_path / "run", MODEL))
     assert np.isfinite(result["losses"][-1][1])
     summary = evaluate(load_policy(result["checkpoint"]), TASK, episodes=1).summary()
     assert summary["episodes"] == 1 and summary["errors"] == 0

@@ -9,7 +9,7 @@ import json
 import pytest
 import torch
 from tiny_clip import TEXT_DIM
-from tiny_image import tiny_image_observation
+from tiny_image import tiny_image_observation, tiny_image_settings
 
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.data.collection import CollectionConfig, collect
@@ -46,20 +46,8 @@ def stores(tmp_path_factory, image_lift_ball_store):
 
 
 def settings(store, out, tiny_clip, steps=3, **kw):
-    return TrainSettings(
-        store=store,
-        out_dir=str(out),
-        preset="image_cpu",
-        steps=steps,
-        batch_size=4,
-        warmup_steps=1,
-        log_every=1,
-        checkpoint_every=100,
-        progress=False,
-        device="cpu",
-        model={**TINY, "use_language": True, "text_model": tiny_clip, "text_dim": TEXT_DIM},
-        **kw,
-    )
+    language = {"use_language": True, "text_model": tiny_clip, "text_dim": TEXT_DIM}
+    return tiny_image_settings(store, out, {**TINY, **language}, steps, **kw)
 
 
 def test_collection_records_what_the_policy_observes(stores):
