@@ -1,8 +1,9 @@
 """`Kinematics`: batched, differentiable forward kinematics of a bimanual robot.
 
-pytorch-kinematics evaluates the robot's kinematic description (the same file PlaCo loads), so
-the policy's kinematic loss, the graph features and the IK all see one geometry. Gradients use
-pytorch-kinematics' analytical Jacobian backward.
+pytorch-kinematics reads the robot's kinematic description (the same file PlaCo loads), so the
+policy's kinematic loss, the graph features and the IK all see one geometry. The evaluation
+runs on `FlatChain`, the same chain reduced to the frames read here (5-6x faster than
+pytorch-kinematics' whole-tree pass at batch 1; docs/performance.md); gradients are autograd's.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import pytorch_kinematics as pk
 import torch
 
 from kstar_rl.robots.description import BimanualRobot
+from kstar_rl.robots.flat_chain import FlatChain
 
 
 class FKResult(NamedTuple):
@@ -69,21 +71,13 @@ class Kinematics:
         missing = [j for j in robot.joint_names if j not in chain_joints]
         if missing:
             raise ValueError(f"{robot.description_path.name} lacks joints {missing}")
-        self._n_chain_joints = len(chain_joints)
-        self._joint_index = torch.tensor(
-            [chain_joints.index(j) for j in robot.joint_names], device=self.device
-        )
         frame_of_joint = {}
         for frame in self.chain.get_frame_names(exclude_fixed=False):
             joint = self.chain.find_frame(frame).joint
             frame_of_joint[joint.name] = frame
         joint_frames = [frame_of_joint[j] for j in robot.joint_names]
         tcp_frames = [robot.arms[a].tcp_frame for a in robot.arm_names]
-        self._joint_frames = self._frame_indices(joint_frames)
-        self._tcp_frames = self._frame_indices(tcp_frames)
-
-    def _frame_indices(self, names: list[str]) -> torch.Tensor:
-        return torch.as_tensor(self.chain.get_frame_indices(*names), device=self.device).long()
+        self.flat = FlatChain(self.chain, list(robot.joint_names), joint_frames + tcp_frames)
 
     def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None):
         """A copy on another dtype/device (the chain is not a ``torch.nn.Module``)."""
@@ -110,12 +104,11 @@ class Kinematics:
             )
         batch = q.shape[:-1]
         q = q.reshape(-1, n)
-        full = q.new_zeros(q.shape[0], self._n_chain_joints).index_copy(1, self._joint_index, q)
         # full precision under mixed-precision autocast: millimetres matter here
         with torch.autocast(self.device.type, enabled=False):
-            transforms = self.chain.forward_kinematics_tensor(full)  # [frames, B, 4, 4]
-        joints = transforms[self._joint_frames, :, :3, 3].transpose(0, 1)
-        tcp = transforms[self._tcp_frames].transpose(0, 1)
+            transforms = self.flat(q)  # [joint frames + TCP frames, B, 4, 4]
+        joints = transforms[:n, :, :3, 3].transpose(0, 1)
+        tcp = transforms[n:].transpose(0, 1)
         return FKResult(
             joints.reshape(*batch, n, 3),
             tcp[..., :3, 3].reshape(*batch, 2, 3),
