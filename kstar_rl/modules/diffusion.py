@@ -5,6 +5,10 @@ the noise (``prediction_type="epsilon"``, Diffusion Policy's choice) or the clea
 (``"sample"``); sampling runs either scheduler with any number of inference steps
 (1 ... train_steps) on the same noise schedule. Samples are clipped to [-1, 1], the range of
 the action representation.
+
+DDIM's deterministic update runs on `DDIMUpdate`: diffusers' own formula over coefficients read
+from its scheduler once per step count, because `DDIMScheduler.step` spends ~0.3 ms of Python
+bookkeeping per call, half of a CPU denoising step (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -16,6 +20,46 @@ from diffusers import DDIMScheduler, DDPMScheduler
 from diffusers.utils.torch_utils import randn_tensor
 
 SCHEDULERS = {"ddpm": DDPMScheduler, "ddim": DDIMScheduler}
+
+
+class DDIMUpdate:
+    """Deterministic (eta = 0) DDIM steps of a set-up `DDIMScheduler`, its arithmetic in its
+    order on the same float32 coefficients, so the result is the scheduler's to the bit
+    (tests/modules/test_diffusion_sampling.py)."""
+
+    def __init__(self, scheduler: DDIMScheduler):
+        config = scheduler.config
+        if config.thresholding or config.prediction_type not in ("epsilon", "sample"):
+            raise ValueError(
+                "DDIMUpdate covers clipping and the epsilon / sample predictions, got "
+                f"thresholding={config.thresholding}, prediction_type={config.prediction_type!r}"
+            )
+        self.prediction_type = config.prediction_type
+        self.clip = config.clip_sample_range if config.clip_sample else None
+        gap = config.num_train_timesteps // scheduler.num_inference_steps
+        self.coefficients = []
+        for t in scheduler.timesteps.tolist():
+            alpha = scheduler.alphas_cumprod[t]
+            previous = t - gap
+            cumulative = scheduler.alphas_cumprod
+            alpha_prev = cumulative[previous] if previous >= 0 else scheduler.final_alpha_cumprod
+            beta = 1 - alpha
+            direction = (1 - alpha_prev - 0.0) ** (0.5)  # eta = 0: no variance term
+            roots = (alpha ** (0.5), beta ** (0.5), alpha_prev ** (0.5))
+            self.coefficients.append((*roots, direction))
+
+    def __call__(self, output: torch.Tensor, k: int, sample: torch.Tensor) -> torch.Tensor:
+        """The sample before the k-th timestep's from the model's ``output`` at it."""
+        root_alpha, root_beta, root_alpha_prev, direction = self.coefficients[k]
+        if self.prediction_type == "epsilon":
+            original = (sample - root_beta * output) / root_alpha
+            epsilon = output
+        else:
+            original = output
+            epsilon = (sample - root_alpha * original) / root_beta
+        if self.clip is not None:
+            original = original.clamp(-self.clip, self.clip)
+        return root_alpha_prev * original + direction * epsilon
 
 
 class ChunkDiffusion:
@@ -36,6 +80,7 @@ class ChunkDiffusion:
             timestep_spacing="trailing",
         )
         self._samplers: dict[tuple[str, int], object] = {}
+        self._ddim_updates: dict[int, DDIMUpdate] = {}
 
     def add_noise(self, clean: torch.Tensor, generator: torch.Generator | None = None):
         """-> (noisy, noise, step) with one uniformly drawn step per sample."""
@@ -78,11 +123,15 @@ class ChunkDiffusion:
         (diffusers' convention): each row's noise is then independent of the others'."""
         scheduler = self.sampler(kind, steps)
         x = randn_tensor(shape, generator=generator, device=torch.device(device))
-        for k, t in enumerate(scheduler.timesteps):
-            output = denoise(x, k)
-            if kind == "ddim":
-                x = scheduler.step(output, t, x, eta=0.0).prev_sample
-            else:
+        if kind == "ddim":
+            if steps not in self._ddim_updates:
+                self._ddim_updates[steps] = DDIMUpdate(scheduler)
+            update = self._ddim_updates[steps]
+            for k in range(len(scheduler.timesteps)):
+                x = update(denoise(x, k), k, x)
+        else:
+            for k, t in enumerate(scheduler.timesteps):
+                output = denoise(x, k)
                 x = scheduler.step(output, t, x, generator=generator).prev_sample
         return x.clamp(-1, 1)
 

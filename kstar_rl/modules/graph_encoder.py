@@ -4,7 +4,9 @@ torch_geometric's dense convolutions (`DenseGCNConv`, `DenseGATConv`, `DenseSAGE
 static ``[T*N, T*N]`` adjacency: the graph is small (42 nodes) and the same for every sample,
 so a dense batched matmul is simpler and faster on CPU than scattering over an edge list.
 Node embeddings are mean-pooled over all nodes, and over the newest timestep's nodes, and
-concatenated.
+concatenated. `DenseGCNConv` layers run on the adjacency normalised once here (the layer
+renormalises it at every call: 8 tensor ops per layer, most of a batch-1 graph pass); the
+result is the layer's own (tests/modules/test_graph_convolution_registry.py).
 """
 
 from __future__ import annotations
@@ -44,6 +46,13 @@ class GraphEncoder(nn.Module):
         self.feature_dim = graph.feature_dim
         # 0/1 adjacency without self loops: the dense convolutions add their own
         self.register_buffer("adjacency", graph.adjacency(normalized=False, self_loops=False))
+        # DenseGCNConv's own normalisation, done once (not saved: it follows from the graph)
+        looped = self.adjacency.clone()
+        looped.fill_diagonal_(1)
+        scale = looped.sum(-1).clamp(min=1).pow(-0.5)
+        self.register_buffer(
+            "gcn_adjacency", scale.unsqueeze(-1) * looped * scale.unsqueeze(-2), persistent=False
+        )
         sizes = [graph.feature_dim] + [hidden] * layers
         self.convs = nn.ModuleList(CONVOLUTIONS[kind](a, b) for a, b in itertools.pairwise(sizes))
         self.act = nn.Mish()
@@ -58,6 +67,11 @@ class GraphEncoder(nn.Module):
         x = nodes.float()
         adjacency = self.adjacency.expand(x.shape[0], -1, -1)
         for conv in self.convs:
-            x = self.act(conv(x, adjacency))
+            if type(conv) is DenseGCNConv and not conv.improved:
+                x = torch.matmul(self.gcn_adjacency, conv.lin(x))
+                x = x if conv.bias is None else x + conv.bias
+            else:
+                x = conv(x, adjacency)
+            x = self.act(x)
         newest = x[:, -self.nodes_per_step :].mean(1)
         return torch.cat([x.mean(1), newest], -1)
