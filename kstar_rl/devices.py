@@ -45,3 +45,21 @@ def autocast(device: torch.device, precision: str = "fp32"):
     if precision == "fp32":
         return contextlib.nullcontext()
     return torch.autocast(device.type, dtype=torch.bfloat16)
+
+
+@contextlib.contextmanager
+def cpu_threads(count: int | None):
+    """Run the block with ``count`` intra-op CPU threads (None: unchanged), then restore.
+
+    A small batch's operations are too small to split: at batch 1 a 256-wide linear layer takes
+    16 µs on one thread and 29 µs on two here (docs/performance.md). Switching costs < 1 µs.
+    """
+    previous = torch.get_num_threads()
+    if count is None or count == previous:
+        yield
+        return
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)

@@ -20,6 +20,10 @@ and of the previous ``m - 1`` keyframes of the episode: weight ``exp(k * age)`` 
 and renormalised, grippers averaged as ACT averages its gripper joints. The joint head's angles
 (``predicted_joint_pos``, the posture) stay the newest chunk's.
 
+A small batch on the CPU (``small_batch`` rows or fewer, an env or a few) samples on one
+intra-op thread: its operations are too small to split, and two threads make them slower
+(``threads`` overrides this; docs/performance.md).
+
 Sampling starts from Gaussian noise. Under ``set_exploration_type(DETERMINISTIC)`` (or
 ``MODE``) every row's noise comes from its own generator seeded with ``seed`` at every call, so
 the same observation gives the same action, in a batch or alone: an evaluation over several
@@ -34,6 +38,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from kstar_rl.devices import cpu_threads
 from kstar_rl.keys import ACTION, IS_INIT, OBSERVATION
 from kstar_rl.modules.kstar import KStarDiffuser
 
@@ -50,7 +55,11 @@ class KStarActor(TensorDictModuleBase):
     n_execute: keyframes of a chunk executed before sampling again (1 to the chunk length).
     ensemble: temporal ensembling's weight k (None: off); replans every keyframe, so
         ``n_execute`` must be 1.
+    threads: intra-op CPU threads while sampling (None: one for up to ``small_batch`` rows,
+        torch's setting above that).
     """
+
+    small_batch = 8
 
     def __init__(
         self,
@@ -61,8 +70,14 @@ class KStarActor(TensorDictModuleBase):
         posture_in_action: bool = False,
         n_execute: int = 1,
         ensemble: float | None = None,
+        threads: int | None = None,
     ):
         super().__init__()
+        if threads is not None and (
+            isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
+        ):
+            raise ValueError(f"threads must be a positive integer or None, got {threads!r}")
+        self.threads = threads
         chunk = model.config.chunk
         if isinstance(n_execute, bool) or not isinstance(n_execute, int):
             raise ValueError(f"n_execute must be an integer, got {n_execute!r}")
@@ -104,7 +119,11 @@ class KStarActor(TensorDictModuleBase):
         if exploration_type() in DETERMINISTIC_TYPES:
             device = flat.device
             generators = [torch.Generator(device).manual_seed(self.seed) for _ in range(len(flat))]
-        return self.model.sample(flat, self.steps, self.sampler, generators)
+        threads = self.threads
+        if threads is None and flat.device.type == "cpu" and len(flat) <= self.small_batch:
+            threads = 1
+        with cpu_threads(threads):
+            return self.model.sample(flat, self.steps, self.sampler, generators)
 
     def _episode_starts(self, tensordict: TensorDictBase, rows: int) -> torch.Tensor:
         if IS_INIT not in tensordict.keys():

@@ -137,6 +137,13 @@ class RobotGraph:
             raise ValueError(
                 f"joint positions must have shape [..., {expected}], got {tuple(p.shape)}"
             )
+        return self.step_features(p).flatten(-3, -2)
+
+    def step_features(self, joint_positions: torch.Tensor) -> torch.Tensor:
+        """``[..., t, N, 3]`` positions at any ``t`` timesteps -> ``[..., t, N, feature_dim]``:
+        the features of each timestep depend on that timestep alone, so a history can carry
+        them from one step to the next (`RobotGraphFeatures`)."""
+        p = joint_positions
         lo, hi = self._workspace.to(p)
         normalised = 2 * (p - lo) / (hi - lo) - 1
         diff = p.unsqueeze(-2) - p.unsqueeze(-3)  # [..., T, N, N, 3]
@@ -144,8 +151,7 @@ class RobotGraph:
         squared = diff.square().sum(-1)
         distances = torch.where(squared > 0, squared.clamp(min=1e-20).sqrt(), 0.0)
         one_hot = self._arm_one_hot.to(p).expand(*p.shape[:-1], 2)
-        features = torch.cat([normalised, distances, one_hot], dim=-1)
-        return features.flatten(-3, -2)
+        return torch.cat([normalised, distances, one_hot], dim=-1)
 
     def features_from_joint_angles(
         self, joint_angles: torch.Tensor, kinematics: Kinematics

@@ -4,6 +4,12 @@ FK (pytorch-kinematics) gives every joint's world position at each of the ``T`` 
 `RobotGraph.node_features` turns them into the spatial-temporal graph's node features. The
 adjacency is static and lives with the graph encoder. Works in an env (after
 `KeyframeHistory`) and on replay samples alike: it reads ``[..., T, n_joints]``.
+
+Consecutive calls in an env see the history shifted by one keyframe, so the transform carries
+the previous call's per-timestep features: when the older ``T - 1`` angles equal the previous
+call's newest ``T - 1`` (bit for bit), only the newest timestep goes through FK. Any other
+input (a reset row, a replay batch) is computed whole; both give the same features (to float
+rounding: FK of one timestep or of T is one batched matmul of another size).
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ class RobotGraphFeatures(Transform):
         self.robot = robot
         self.graph = RobotGraph(robot, history=history, inter_arm_edges=inter_arm_edges)
         self.kinematics = Kinematics(robot)
+        self._carried: tuple | None = None  # (inference mode, angles, per-timestep features)
 
     @property
     def node_shape(self) -> tuple[int, int]:
@@ -60,10 +67,24 @@ class RobotGraphFeatures(Transform):
                 f"(T = history + 1 timesteps of {self.robot.name} joints), "
                 f"got {tuple(joint_angles.shape)}"
             )
-        features = self.graph.features_from_joint_angles(
-            joint_angles, self.kinematics.on(joint_angles.device)
-        )
-        return features.to(joint_angles.dtype)
+        kinematics = self.kinematics.on(joint_angles.device)
+        mode = torch.is_inference_mode_enabled()
+        carried = self._carried
+        if (
+            carried is not None
+            and self.graph.timesteps > 1
+            and carried[0] == mode
+            and carried[1].shape == joint_angles.shape
+            and carried[1].device == joint_angles.device
+            and torch.equal(carried[1][..., 1:, :], joint_angles[..., :-1, :])
+        ):
+            newest = self.graph.step_features(kinematics(joint_angles[..., -1:, :]).joint_positions)
+            steps = torch.cat([carried[2][..., 1:, :, :], newest], dim=-3)
+        else:
+            steps = self.graph.step_features(kinematics(joint_angles).joint_positions)
+        if not joint_angles.requires_grad:
+            self._carried = (mode, joint_angles.detach().clone(), steps.detach())
+        return steps.flatten(-3, -2).to(joint_angles.dtype)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
         return self._call(tensordict_reset)

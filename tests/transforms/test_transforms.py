@@ -62,6 +62,35 @@ def test_single_env_history_and_graph_features():
     torch.testing.assert_close(out[GRAPH_NODES_KEY], direct)
 
 
+def test_graph_features_carry_the_history_with_one_fk_per_step():
+    robot = make_robot("panda")
+    transform = RobotGraphFeatures(robot, history=2)
+    rows = []
+    counting = transform.kinematics
+
+    class Counting:
+        def on(self, device):
+            return self
+
+        def __call__(self, angles):
+            rows.append(angles.shape[-2])
+            return counting(angles)
+
+    transform.kinematics = Counting()
+    lo, hi = robot.joint_limits.T
+    stream = torch.as_tensor(np.random.default_rng(0).uniform(lo, hi, (6, 14)), dtype=torch.float32)
+    reference = RobotGraph(robot, 2)
+    for step in range(4):  # a history sliding by one keyframe per call
+        history = stream[step : step + 3].unsqueeze(0)
+        expected = reference.features_from_joint_angles(history, counting)
+        torch.testing.assert_close(transform.node_features(history), expected, rtol=0, atol=1e-6)
+    assert rows == [3, 1, 1, 1]
+    reset = stream[[5, 5, 5]].unsqueeze(0)  # not a shifted history: computed whole
+    expected = reference.features_from_joint_angles(reset, counting)
+    torch.testing.assert_close(transform.node_features(reset), expected, rtol=0, atol=1e-6)
+    assert rows[-1] == 3
+
+
 def test_history_zero_keeps_a_time_dim():
     env = policy_env(history=0)
     td = env.reset(seed=0)
