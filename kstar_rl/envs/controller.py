@@ -22,6 +22,14 @@ from kstar_rl.envs.scene import geom_groups
 from kstar_rl.robots import BimanualIK, BimanualRobot, IKConfig
 
 
+def contiguous(index: np.ndarray) -> np.ndarray | slice:
+    """``index`` as a slice when it is a contiguous ascending run (a view, not a gather)."""
+    index = np.asarray(index)
+    if len(index) and np.array_equal(index, np.arange(index[0], index[0] + len(index))):
+        return slice(int(index[0]), int(index[0]) + len(index))
+    return index
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Timing and limits of keyframe execution.
@@ -96,31 +104,50 @@ class KeyframeController:
         # [n_arms, n_fingers] tables for the per-step gripper reading
         self._finger_index = np.array([self.finger_qpos[a] for a in robot.arm_names])
         self._finger_closed, self._finger_span = np.array(closed), np.array(opened) - closed
+        self._finger_count = self._finger_index.shape[1]
+        self._gripper_tables = [
+            (self.finger_actuators[a], *robot.gripper_range(a)) for a in robot.arm_names
+        ]
+        # slices where the indices are contiguous: the per-step reads and writes are views
+        self.qpos_rows = contiguous(self.qpos_index)
+        self.qvel_rows = contiguous(self.qvel_index)
+        self.arm_ctrl = contiguous(self.arm_actuators)
         self.groups = geom_groups(model, robot)
         self.redundant = min(len(a.joint_names) for a in robot.arms.values()) > 6
 
     # -- state -----------------------------------------------------------------------------
     def joint_positions(self) -> np.ndarray:
-        return self.data.qpos[self.qpos_index].copy()
+        return self.data.qpos[self.qpos_rows].copy()
 
     def joint_velocities(self) -> np.ndarray:
-        return self.data.qvel[self.qvel_index].copy()
+        return self.data.qvel[self.qvel_rows].copy()
 
     def gripper_openings(self) -> np.ndarray:
         """[2] measured opening fraction (0 closed, 1 open), mean over the fingers."""
         q = self.data.qpos[self._finger_index]
-        return np.clip(((q - self._finger_closed) / self._finger_span).mean(axis=1), 0.0, 1.0)
+        mean = ((q - self._finger_closed) / self._finger_span).sum(axis=1) / self._finger_count
+        return np.minimum(np.maximum(mean, 0.0), 1.0)  # np.clip's dispatch costs 5 us here
 
     def hold(self, joints: np.ndarray | None = None, openings=None) -> None:
         """Set servo targets to ``joints`` (default: current) and gripper ``openings``."""
-        self.data.ctrl[self.arm_actuators] = self.joint_positions() if joints is None else joints
+        self.data.ctrl[self.arm_ctrl] = self.joint_positions() if joints is None else joints
         if openings is not None:
             self.set_grippers(openings)
 
     def set_grippers(self, openings) -> None:
-        for arm, opening in zip(self.robot.arm_names, openings, strict=True):
-            targets = self.robot.gripper_positions(arm, float(opening))
-            self.data.ctrl[self.finger_actuators[arm]] = targets
+        """Finger servo targets for opening fractions [2] in [0, 1] (`gripper_positions`)."""
+        if len(openings) != len(self._gripper_tables):
+            raise ValueError(
+                f"expected {len(self._gripper_tables)} gripper openings, got {openings!r}"
+            )
+        ctrl = self.data.ctrl
+        for (actuators, closed, opened), opening in zip(
+            self._gripper_tables, openings, strict=True
+        ):
+            opening = float(opening)
+            if not 0.0 <= opening <= 1.0:
+                raise ValueError(f"gripper opening must be in [0, 1], got {opening!r}")
+            ctrl[actuators] = closed + opening * (opened - closed)
 
     # -- execution -------------------------------------------------------------------------
     def execute_keyframe(
@@ -201,7 +228,7 @@ class KeyframeController:
         if references is None:
             mujoco.mj_step(self.model, self.data, self.substeps)
         else:
-            ctrl, arm = self.data.ctrl, self.arm_actuators
+            ctrl, arm = self.data.ctrl, self.arm_ctrl
             for reference in references:
                 ctrl[arm] = reference
                 mujoco.mj_step(self.model, self.data)
@@ -217,6 +244,7 @@ class KeyframeController:
             return
         # group codes 1 (left arm), 2 (right arm), 3 (table): products 2 = arm-arm, 3 or 6 =
         # arm-table; one multiply covers both contact orders
-        product = self.groups[self.data.contact.geom[:n]].prod(axis=1)
-        report.self_collision |= bool(np.any(product == 2))
-        report.table_collision |= bool(np.any((product == 3) | (product == 6)))
+        codes = self.groups[self.data.contact.geom[:n]]
+        product = (codes[:, 0] * codes[:, 1]).tolist()  # a few contacts: Python beats numpy
+        report.self_collision |= 2 in product
+        report.table_collision |= 3 in product or 6 in product

@@ -32,7 +32,6 @@ from kstar_rl.envs.keyframe_env import (
     KeyframeEnv,
     keyframe_action_bounds,
     observation_space,
-    sign_toward,
 )
 from kstar_rl.envs.scene import SCENES, build_scene
 from kstar_rl.envs.task import Task
@@ -232,9 +231,13 @@ class BimanualEnv(KeyframeEnv):
         0.0003), where w >= 0 flips x, y, z between +-1 at the slightest motion and the
         observation jumps while the hand stands still. Any sign is the same pose to the
         controller."""
-        out = np.empty((len(self._tcp_sites), 7))
-        out[:, :3] = self.data.site_xpos[self._tcp_sites]
-        out[:, 3:] = sign_toward(self._tcp_quaternions(self.data), self._tcp_reference)
+        data, out = self.data, np.empty((len(self._tcp_sites), 7))
+        for k, site in enumerate(self._tcp_sites):  # two arms: a loop beats fancy indexing
+            out[k, :3] = data.site_xpos[site]
+            quaternion = out[k, 3:]
+            mujoco.mju_mat2Quat(quaternion, data.site_xmat[site])
+            if quaternion @ self._tcp_reference[k] < 0:
+                quaternion *= -1
         return out
 
     def _tcp_quaternions(self, data: mujoco.MjData) -> np.ndarray:

@@ -143,8 +143,8 @@ class KeyframeEnv(gym.Env):
     def _observation(self) -> dict:
         c, f32 = self.controller, np.float32
         obs = {
-            JOINT_POS: self.data.qpos[c.qpos_index].astype(f32),
-            JOINT_VEL: self.data.qvel[c.qvel_index].astype(f32),
+            JOINT_POS: self.data.qpos[c.qpos_rows].astype(f32),
+            JOINT_VEL: self.data.qvel[c.qvel_rows].astype(f32),
             GRIPPER: c.gripper_openings().astype(f32),
             TCP_POSE: self.tcp_poses().astype(f32),
             OBJECT_STATE: self.task.object_state(self.data).astype(f32),
