@@ -2,6 +2,13 @@
 step wall time, and render time per camera.
 
     python bench/env_speed.py [--tasks lift_ball push_box]
+
+Two ratios per mode, against the targets of docs/performance.md (dense <= 1.25x, keyframe
+<= 1.3x): env wall time over the raw ``mj_step`` time of the same number of physics steps in
+the scene at rest ("vs raw"), and env wall time over the time spent inside ``mj_step`` during
+those very env steps ("vs own physics": the same states, contacts included, so the ratio is the
+env's own layer: IK, servo references, observations, contact and success checks). The second
+times every ``mj_step`` call through a wrapper, whose cost (~0.3 us a call) counts as physics.
 """
 
 from __future__ import annotations
@@ -26,6 +33,28 @@ from kstar_rl.envs.scene import CAMERAS
 OWN_TASKS = sorted(name for name, task in TASKS.items() if task.entry_point == Task.entry_point)
 
 
+class PhysicsClock:
+    """Times every ``mujoco.mj_step`` call while active (the env calls it through the module)."""
+
+    def __init__(self):
+        self.seconds = 0.0
+        self._step = mujoco.mj_step
+
+    def __enter__(self):
+        step, clock = self._step, time.perf_counter
+
+        def timed(*args):
+            start = clock()
+            step(*args)
+            self.seconds += clock() - start
+
+        mujoco.mj_step = timed
+        return self
+
+    def __exit__(self, *exc):
+        mujoco.mj_step = self._step
+
+
 def raw_step_rate(env: BimanualEnv, steps: int = 5000) -> float:
     env.reset(seed=0)
     start = time.perf_counter()
@@ -34,36 +63,43 @@ def raw_step_rate(env: BimanualEnv, steps: int = 5000) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def dense_step_rate(task: str, steps: int = 300) -> float:
-    """Physics steps per second through the env's joint mode (one action = one control step)."""
+def dense_step_rate(task: str, steps: int = 300) -> tuple[float, float]:
+    """(physics steps per second through the env's joint mode, one action = one control step;
+    env time over its own mj_step time)."""
     env = BimanualEnv(task, action_mode="joint")
     obs, _ = env.reset(seed=0)
     action = np.concatenate([obs["joint_pos"], [1.0, 1.0]])
-    start = time.perf_counter()
-    for _ in range(steps):
+    for _ in range(20):
         env.step(action)
-    rate = steps * env.controller.substeps / (time.perf_counter() - start)
+    with PhysicsClock() as physics:
+        start = time.perf_counter()
+        for _ in range(steps):
+            env.step(action)
+        wall = time.perf_counter() - start
     env.close()
-    return rate
+    return steps * env.controller.substeps / wall, wall / physics.seconds
 
 
-def keyframe_steps(task: str, episodes: int = 3) -> tuple[list[float], float]:
-    """Wall time of each expert keyframe step, and physics steps per second over them."""
+def keyframe_steps(task: str, episodes: int = 3) -> tuple[list[float], float, float]:
+    """(wall time of each expert keyframe step, physics steps per second over them, their
+    wall time over their own mj_step time)."""
     env = BimanualEnv(task)
     expert = make_expert(env)
     times, physics = [], 0
+    clock = PhysicsClock()
     for seed in range(episodes):
         obs, _ = env.reset(seed=seed)
         expert.reset(expert_rng(seed))
         while (action := expert.act(obs)) is not None:
-            start = time.perf_counter()
-            obs, _, terminated, truncated, info = env.step(action)
-            times.append(time.perf_counter() - start)
+            with clock:
+                start = time.perf_counter()
+                obs, _, terminated, truncated, info = env.step(action)
+                times.append(time.perf_counter() - start)
             physics += int(info["physics_steps"])
             if terminated or truncated:
                 break
     env.close()
-    return times, physics / sum(times)
+    return times, physics / sum(times), sum(times) / clock.seconds
 
 
 def render_ms(task: str, size: int, repeats: int = 20) -> dict[str, float]:
@@ -88,19 +124,20 @@ def main():
     args = parser.parse_args()
     print("\n### Physics and env step rates\n")
     print(
-        "| task | raw mj_step / s | env dense (joint mode) physics steps / s | overhead | "
-        "keyframe mode physics steps / s | overhead | keyframe step median ms | p90 ms |"
+        "| task | raw mj_step / s | dense physics steps / s | dense vs raw | dense vs own "
+        "physics (target <= 1.25x) | keyframe physics steps / s | keyframe vs raw | keyframe "
+        "vs own physics (target <= 1.3x) | keyframe step median ms | p90 ms |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for task in args.tasks:
         env = BimanualEnv(task)
         raw = raw_step_rate(env)
         env.close()
-        dense = dense_step_rate(task)
-        times, keyframe_rate = keyframe_steps(task)
+        dense, dense_own = dense_step_rate(task)
+        times, keyframe_rate, keyframe_own = keyframe_steps(task)
         print(
-            f"| {task} | {raw:,.0f} | {dense:,.0f} | {raw / dense - 1:.0%} | "
-            f"{keyframe_rate:,.0f} | {raw / keyframe_rate - 1:.0%} | "
+            f"| {task} | {raw:,.0f} | {dense:,.0f} | {raw / dense:.2f}x | {dense_own:.2f}x | "
+            f"{keyframe_rate:,.0f} | {raw / keyframe_rate:.2f}x | {keyframe_own:.2f}x | "
             f"{statistics.median(times) * 1e3:.0f} | {np.percentile(times, 90) * 1e3:.0f} |"
         )
     print("\n### Render time per camera (RGB, no shadows, no multisampling), ms\n")
