@@ -1,24 +1,32 @@
 """Policy speed side by side (docs/performance.md): KStar vs DP-EE vs TorchRL's DiffusionActor.
 
-    python bench/policy.py [--repeats 20] [--threads 2]
+    python bench/policy.py [--repeats 30] [--threads 2] [--store IMAGE_STORE] [--no-image]
 
 On the same synthetic inputs (CPU preset, Panda, history 2, chunk 2): inference latency at
 batch 1 for 1, 10 and 100 sampling steps (DDIM), and one training step (forward, backward,
-AdamW) at batch 64, in low-dim and image mode (one 64 px RGB-D camera). Graph nodes come from
-the `RobotGraphFeatures` transform, as in an env (its own cost is printed below the table).
-TorchRL's `DiffusionActor` + `DiffusionBCLoss` at equal sizes (the same flattened low-dim input, the
-same 2 x 20 action numbers, its default 256-wide MLP) is the reference.
+AdamW) at batch 64, in low-dim and image mode (one 64 px RGB-D camera). The policies compute
+their graph nodes from the joint angles themselves, as in an evaluation. TorchRL's
+`DiffusionActor` + `DiffusionBCLoss` at equal sizes (the same flattened low-dim input, the same
+2 x 20 action numbers, its default 256-wide MLP) is the reference; its latency is its faster of
+one and ``--threads`` intra-op threads (KStarActor samples a batch of 1 on one thread).
 
-A second table times the ``image_cpu`` preset as it trains (two 64 px RGB-D cameras, its batch
-size, random-shift augmentation on): ms per keyframe at its 10 DDIM steps, one training step,
-and training samples per second.
+Rows are timed round-robin (one call of each, repeated), so a slow spell of a shared machine
+hits every row alike, and the ratios the targets name are printed against them.
+
+The ``image_cpu`` preset as it trains: ms per keyframe at its 10 DDIM steps, and the real
+training loop's step (`build_run` / `train_step`) on an image store, split into replay sampling
+and the network's update, from the store cached in memory and read lazily. Without ``--store``,
+3 lift_ball demonstrations are recorded with the preset's cameras into a temporary folder.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import tempfile
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -26,90 +34,79 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import DiffusionActor
 from torchrl.objectives import DiffusionBCLoss
 
+from kstar_rl.devices import cpu_threads
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss
 from kstar_rl.modules.example_batch import policy_batch
 from kstar_rl.robots import make_robot
 from kstar_rl.transforms import RobotGraphFeatures
 
 STEPS = (1, 10, 100)
+TARGETS = (
+    ("KStar / DP-EE, low-dim, 10 steps, batch 1", ("KStar, low-dim", 10), ("DP-EE, low-dim", 10), 1.3),
+    ("KStar / DiffusionActor, low-dim, 10 steps", ("KStar, low-dim", 10), ("TorchRL", 10), 3.0),
+    ("KStar / DP-EE, low-dim training step, B=64", ("KStar, low-dim", "train"), ("DP-EE, low-dim", "train"), 1.25),
+)  # fmt: skip
 
 
-def timed(fn, repeats: int) -> float:
-    """Median ms of ``fn()`` after one warm-up call."""
-    fn()
-    samples = []
-    for _ in range(repeats):
-        start = time.perf_counter()
+def round_robin(calls: dict, repeats: int) -> dict:
+    """Median ms of each ``calls[name]()``, timed one call of each in turn, after a warm-up."""
+    samples: dict = {name: [] for name in calls}
+    for fn in calls.values():
         fn()
-        samples.append((time.perf_counter() - start) * 1e3)
-    return statistics.median(samples)
+    for _ in range(repeats):
+        for name, fn in calls.items():
+            start = time.perf_counter()
+            fn()
+            samples[name].append((time.perf_counter() - start) * 1e3)
+    return {name: statistics.median(s) for name, s in samples.items()}
 
 
-def timings(
-    config: KStarConfig, cameras: tuple, repeats: int, steps: tuple, batch: int = 64
-) -> tuple[float, list[float], float]:
-    """(parameters in M, ms per keyframe at each of ``steps``, ms per training step)."""
+def kstar_calls(name: str, config: KStarConfig, cameras: tuple, batch: int = 64) -> tuple:
+    """(parameters in M, {(name, k): keyframe call, (name, "train"): training step})."""
     torch.manual_seed(0)
     model = KStarDiffuser(config)
     size = config.vision.image_size
     one = policy_batch(batch=1, cameras=cameras, image_size=size).select("observation")
     big = policy_batch(batch=batch, cameras=cameras, image_size=size)
-    if config.use_graph:  # as deployed: the env's RobotGraphFeatures transform made the nodes
-        graph = RobotGraphFeatures(model.robot, config.history)
-        one, big = graph(one), graph(big)
-    cells = []
-    model.eval()
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for k in steps:
-            actor = KStarActor(model, steps=k, sampler="ddim")
-            cells.append(timed(lambda actor=actor: actor(one.clone()), repeats))
-    model.train()
+    calls: dict = {}
+    for k in STEPS:
+        actor = KStarActor(model.eval(), steps=k, sampler="ddim")
+
+        def infer(actor=actor):
+            model.eval()
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                actor(one.clone())
+
+        calls[(name, k)] = infer
     loss_fn = KStarDiffuserLoss(model)
     optimizer = torch.optim.AdamW(model.parameters(), lr=2e-4)
 
     def train_step():
+        model.train()
         losses = loss_fn(big)
         optimizer.zero_grad()
         (losses["loss_diffusion"] + losses["loss_kinematic"]).backward()
         optimizer.step()
 
-    step = timed(train_step, max(3, repeats // 4))
-    return sum(p.numel() for p in model.parameters()) / 1e6, cells, step
+    calls[(name, "train")] = train_step
+    return sum(p.numel() for p in model.parameters()) / 1e6, calls
 
 
-def kstar_rows(name: str, config: KStarConfig, cameras: tuple, repeats: int) -> list[str]:
-    params, cells, step = timings(config, cameras, repeats, STEPS)
-    cells.append(step)
-    return [f"| {name} | {params:.2f} M | " + " | ".join(f"{c:.1f}" for c in cells) + " |"]
-
-
-def image_preset_rows(repeats: int) -> list[str]:
-    """The image_cpu preset as trained (its batch size; kept in sync with PRESETS)."""
-    from kstar_rl.training import PRESETS
-
-    preset = PRESETS["image_cpu"]
-    rows = []
-    for name, config in (("KStar", preset.model()), ("DP-EE", preset.model().dp_ee())):
-        cameras = config.vision.cameras
-        params, (keyframe,), step = timings(config, cameras, repeats, (10,), preset.batch_size)
-        rows.append(
-            f"| {name}, image_cpu ({len(cameras)} x {config.vision.image_size} px RGB-D) "
-            f"| {params:.2f} M | {keyframe:.1f} | {preset.batch_size} | {step:.1f} "
-            f"| {preset.batch_size / step * 1e3:.0f} |"
-        )
-    return rows
-
-
-def torchrl_rows(repeats: int) -> list[str]:
+def torchrl_calls(threads: int) -> tuple:
     obs_dim = 3 * (14 + 2 + 14 + 7)  # the flattened low-dim history
     action_dim = 2 * 20
-    cells = []
-    with set_exploration_type(ExplorationType.RANDOM):
-        for steps in STEPS:
-            torch.manual_seed(0)
-            actor = DiffusionActor(action_dim=action_dim, obs_dim=obs_dim, num_steps=steps)
-            td = TensorDict({"observation": torch.randn(1, obs_dim)}, [1])
-            cells.append(timed(lambda actor=actor, td=td: actor(td.clone()), repeats))
+    calls: dict = {}
+    td = TensorDict({"observation": torch.randn(1, obs_dim)}, [1])
+    for steps in STEPS:
+        torch.manual_seed(0)
+        actor = DiffusionActor(action_dim=action_dim, obs_dim=obs_dim, num_steps=steps)
+        for count in sorted({1, threads}):
+
+            def infer(actor=actor, count=count):
+                with set_exploration_type(ExplorationType.RANDOM), cpu_threads(count):
+                    actor(td.clone())
+
+            calls[("TorchRL", steps, count)] = infer
     torch.manual_seed(0)
     actor = DiffusionActor(action_dim=action_dim, obs_dim=obs_dim, num_steps=100)
     loss_fn = DiffusionBCLoss(actor)
@@ -124,47 +121,133 @@ def torchrl_rows(repeats: int) -> list[str]:
         loss.backward()
         optimizer.step()
 
-    cells.append(timed(train_step, max(3, repeats // 4)))
-    params = sum(p.numel() for p in loss_fn.parameters()) / 1e6
-    return [
-        f"| TorchRL DiffusionActor (low-dim, DDPM) | {params:.2f} M | "
-        + " | ".join(f"{c:.1f}" for c in cells)
-        + " |"
-    ]
+    calls[("TorchRL", "train")] = train_step
+    return sum(p.numel() for p in loss_fn.parameters()) / 1e6, calls
+
+
+def graph_calls() -> dict:
+    """The transform in an env: a history sliding by one keyframe per call (one FK), and a
+    history it has not seen (three FK timesteps)."""
+    robot = make_robot("panda")
+    carried, fresh = RobotGraphFeatures(robot, 2), RobotGraphFeatures(robot, 2)
+    stream = policy_batch(batch=1, history=400)["observation", "joint_pos"][0]
+    state = {"t": 0}
+
+    def sliding():
+        t = state["t"] = (state["t"] + 1) % (len(stream) - 3)
+        carried.node_features(stream[t : t + 3])
+
+    def unseen():
+        fresh._carried = None
+        fresh.node_features(stream[:3])
+
+    return {"graph sliding": sliding, "graph unseen": unseen}
+
+
+def low_dim_tables(repeats: int, threads: int, image: bool) -> None:
+    low_dim = KStarConfig.cpu()
+    rows = [("KStar, low-dim", low_dim, ()), ("DP-EE, low-dim", low_dim.dp_ee(), ())]
+    if image:
+        config = KStarConfig.cpu(observation_mode="image")
+        cams = config.vision.cameras
+        rows += [
+            ("KStar, image (1 x 64 px RGB-D)", config, cams),
+            ("DP-EE, image (1 x 64 px RGB-D)", config.dp_ee(), cams),
+        ]
+    params, calls = {}, {}
+    for name, config, cameras in rows:
+        params[name], made = kstar_calls(name, config, cameras)
+        calls.update(made)
+    params["TorchRL"], made = torchrl_calls(threads)
+    calls.update(made)
+    calls.update(graph_calls())
+    ms = round_robin(calls, repeats)
+    for steps in STEPS:  # the reference at its better thread count
+        ms[("TorchRL", steps)] = min(v for k, v in ms.items() if k[:2] == ("TorchRL", steps))
+    print("| policy | parameters | 1 step ms | 10 steps ms | 100 steps ms | train step (B=64) ms |")
+    print("|---|---|---|---|---|---|")
+    for name in [r[0] for r in rows] + ["TorchRL"]:
+        label = "TorchRL DiffusionActor (low-dim, DDPM)" if name == "TorchRL" else name
+        cells = [ms[(name, k)] for k in (*STEPS, "train")]
+        print(f"| {label} | {params[name]:.2f} M | " + " | ".join(f"{c:.1f}" for c in cells) + " |")
+    print("\n| ratio | measured | target | met |\n|---|---|---|---|")
+    for label, a, b, target in TARGETS:
+        ratio = ms[a] / ms[b]
+        print(f"| {label} | {ratio:.2f}x | <= {target}x | {'yes' if ratio <= target else 'no'} |")
+    sliding = ms["graph sliding"]
+    print(
+        f"| RobotGraphFeatures per env step (sliding history, batch 1) | {sliding:.2f} ms | "
+        f"<= 0.3 ms | {'yes' if sliding <= 0.3 else 'no'} |"
+    )
+    print(f"\nRobotGraphFeatures on a history it has not seen (3 FK timesteps): "
+          f"{ms['graph unseen']:.2f} ms")  # fmt: skip
+
+
+def record_image_store(folder: Path, observation) -> str:
+    from kstar_rl.data.collection import CollectionConfig, collect
+
+    path = str(folder / "lift_ball_image.zarr")
+    collect(path, CollectionConfig.for_policy("lift_ball", 3, observation))
+    return path
+
+
+def image_tables(repeats: int, store: str | None) -> None:
+    """The image_cpu preset: keyframe latency, and the training loop's step on a store."""
+    from kstar_rl.training import PRESETS, TrainSettings
+    from kstar_rl.training.loop import build_run, train_step
+
+    preset = PRESETS["image_cpu"]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        path = store or record_image_store(tmp, preset.model().observation)
+        print(f"\nimage store: {path if store else '3 lift_ball demonstrations (recorded now)'}\n")
+        calls, params = {}, {}
+        for name, dp_ee in (("KStar", False), ("DP-EE", True)):
+            # the overrides recipes/reproduce.py trains DP-EE with (KStarConfig.dp_ee)
+            model = {"use_graph": False, "use_kinematics": False, "joint_state": False}
+            model = model if dp_ee else {}
+            config = preset.model().dp_ee() if dp_ee else preset.model()
+            params[name], made = kstar_calls(name, config, config.vision.cameras)
+            calls[(name, "keyframe")] = made[(name, 10)]
+            for cache in (True, False):
+                settings = TrainSettings(
+                    store=path, out_dir=str(tmp / f"{name}-{cache}"), preset="image_cpu",
+                    steps=10**6, device="cpu", progress=False, cache=cache,
+                    validation_episodes=0, model=model,
+                )  # fmt: skip
+                run = build_run(settings)
+                batches: list = []
+                calls[(name, cache, "sample")] = lambda run=run, b=batches: b.append(
+                    run.buffer.sample()
+                )
+                calls[(name, cache, "update")] = lambda run=run, b=batches: train_step(run, b.pop())
+        ms = round_robin(calls, max(5, repeats // 3))
+    batch = preset.batch_size
+    print("| image_cpu preset | parameters | 10 DDIM steps ms | storage | sampling ms | update ms "
+          "| data share | samples/s |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|")
+    for name in ("KStar", "DP-EE"):
+        for cache in (True, False):
+            sample, update = ms[(name, cache, "sample")], ms[(name, cache, "update")]
+            print(
+                f"| {name} | {params[name]:.2f} M | {ms[(name, 'keyframe')]:.1f} | "
+                f"{'cached' if cache else 'lazy'} | {sample:.1f} | {update:.1f} | "
+                f"{sample / (sample + update):.0%} | {batch / (sample + update) * 1e3:.0f} |"
+            )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--store", help="an image store recorded for the image_cpu preset")
+    parser.add_argument("--no-image", action="store_true", help="the low-dim rows only")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads\n")
-    low_dim = KStarConfig.cpu()
-    image = KStarConfig.cpu(observation_mode="image")
-    cameras = image.vision.cameras
-    print("| policy | parameters | 1 step ms | 10 steps ms | 100 steps ms | train step (B=64) ms |")
-    print("|---|---|---|---|---|---|")
-    rows = [
-        *kstar_rows("KStar, low-dim", low_dim, (), args.repeats),
-        *kstar_rows("DP-EE, low-dim", low_dim.dp_ee(), (), args.repeats),
-        *kstar_rows("KStar, image (1 x 64 px RGB-D)", image, cameras, args.repeats),
-        *kstar_rows("DP-EE, image (1 x 64 px RGB-D)", image.dp_ee(), cameras, args.repeats),
-        *torchrl_rows(args.repeats),
-    ]
-    for row in rows:
-        print(row)
-    print("\n| image preset | parameters | 10 DDIM steps ms | batch | train step ms | samples/s |")
-    print("|---|---|---|---|---|---|")
-    for row in image_preset_rows(args.repeats):
-        print(row)
-    graph = RobotGraphFeatures(make_robot("panda"), 2)
-    one = policy_batch(batch=1).select("observation")
-    ms = timed(lambda: graph(one.clone()), args.repeats)
-    print(
-        f"\nRobotGraphFeatures transform (FK of 3 timesteps + node features), batch 1: {ms:.2f} ms"
-        " per env step, outside the actor's latency above"
-    )
+    low_dim_tables(args.repeats, args.threads, image=not args.no_image)
+    if not args.no_image:
+        image_tables(args.repeats, args.store)
 
 
 if __name__ == "__main__":

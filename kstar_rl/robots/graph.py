@@ -80,6 +80,8 @@ class RobotGraph:
         self.arm_of_joint = arm_of_joint
         self._arm_one_hot = torch.nn.functional.one_hot(arm_of_joint, 2).float()
         self._workspace = torch.as_tensor(robot.workspace, dtype=torch.float32)
+        lo, hi = self._workspace.double()
+        self._to_unit = torch.stack([2 / (hi - lo), -2 * lo / (hi - lo) - 1]).float()
 
     # -- structure -------------------------------------------------------------------------
     @property
@@ -144,8 +146,8 @@ class RobotGraph:
         the features of each timestep depend on that timestep alone, so a history can carry
         them from one step to the next (`RobotGraphFeatures`)."""
         p = joint_positions
-        lo, hi = self._workspace.to(p)
-        normalised = 2 * (p - lo) / (hi - lo) - 1
+        scale, offset = self._to_unit.to(p)  # 2 (p - lo) / (hi - lo) - 1 as one multiply-add
+        normalised = torch.addcmul(offset, p, scale)
         diff = p.unsqueeze(-2) - p.unsqueeze(-3)  # [..., T, N, N, 3]
         # sqrt with a zero-safe gradient on the diagonal (a joint's distance to itself).
         squared = diff.square().sum(-1)

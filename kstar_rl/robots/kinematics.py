@@ -105,8 +105,11 @@ class Kinematics:
         batch = q.shape[:-1]
         q = q.reshape(-1, n)
         # full precision under mixed-precision autocast: millimetres matter here
-        with torch.autocast(self.device.type, enabled=False):
-            transforms = self.flat(q)  # [joint frames + TCP frames, B, 4, 4]
+        if torch.is_autocast_enabled(self.device.type):
+            with torch.autocast(self.device.type, enabled=False):
+                transforms = self.flat(q)  # [joint frames + TCP frames, B, 4, 4]
+        else:  # entering the context costs more than a level of the chain at batch 1
+            transforms = self.flat(q)
         joints = transforms[:n, :, :3, 3].transpose(0, 1)
         tcp = transforms[n:].transpose(0, 1)
         return FKResult(

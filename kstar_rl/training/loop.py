@@ -146,8 +146,10 @@ def build_run(settings: TrainSettings) -> Run:
     if context.rank:  # same initial weights everywhere, different noise per rank
         torch.manual_seed(settings.seed + context.rank)
     ema = make_ema(model, settings.ema_decay)
+    # fused: one kernel for all parameters, 4.8x faster than the per-tensor loop on the CPU
+    # (11.6 -> 2.4 ms a step for the CPU preset, docs/performance.md)
     optimizer = torch.optim.AdamW(
-        model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay
+        model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay, fused=True
     )
     schedule = get_cosine_schedule_with_warmup(optimizer, settings.warmup_steps, settings.steps)
     held_out = [validation_split(s, settings.validation_episodes) for s in stores]
