@@ -22,11 +22,13 @@ and the network's update, from the store cached in memory and read lazily. Witho
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import tempfile
 import time
-from collections.abc import Callable
 from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch
 from tensordict import TensorDict
@@ -41,11 +43,12 @@ from kstar_rl.robots import make_robot
 from kstar_rl.transforms import RobotGraphFeatures
 
 STEPS = (1, 10, 100)
-TARGETS = (
-    ("KStar / DP-EE, low-dim, 10 steps, batch 1", ("KStar, low-dim", 10), ("DP-EE, low-dim", 10), 1.3),
-    ("KStar / DiffusionActor, low-dim, 10 steps", ("KStar, low-dim", 10), ("TorchRL", 10), 3.0),
-    ("KStar / DP-EE, low-dim training step, B=64", ("KStar, low-dim", "train"), ("DP-EE, low-dim", "train"), 1.25),
-)  # fmt: skip
+KSTAR, DP_EE = "KStar, low-dim", "DP-EE, low-dim"
+TARGETS = (  # (label, numerator row, denominator row, target ratio)
+    ("KStar / DP-EE, low-dim, 10 steps, batch 1", (KSTAR, 10), (DP_EE, 10), 1.3),
+    ("KStar / DiffusionActor, low-dim, 10 steps", (KSTAR, 10), ("TorchRL", 10), 3.0),
+    ("KStar / DP-EE, low-dim training step, B=64", (KSTAR, "train"), (DP_EE, "train"), 1.25),
+)
 
 
 def round_robin(calls: dict, repeats: int) -> dict:
@@ -146,7 +149,7 @@ def graph_calls() -> dict:
 
 def low_dim_tables(repeats: int, threads: int, image: bool) -> None:
     low_dim = KStarConfig.cpu()
-    rows = [("KStar, low-dim", low_dim, ()), ("DP-EE, low-dim", low_dim.dp_ee(), ())]
+    rows = [(KSTAR, low_dim, ()), (DP_EE, low_dim.dp_ee(), ())]
     if image:
         config = KStarConfig.cpu(observation_mode="image")
         cams = config.vision.cameras

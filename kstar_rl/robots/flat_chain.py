@@ -20,6 +20,7 @@ same one the IK and the rest of the library use (tests/robots/test_flat_chain.py
 
 from __future__ import annotations
 
+import numpy as np
 import pytorch_kinematics as pk
 import torch
 
@@ -84,7 +85,7 @@ class FlatChain:
         order = sorted(kept, key=lambda f: (depth_of(f), f))
         position = {f: i for i, f in enumerate(order)}
         # (start, stop, parents): parents None for the roots, "previous" when they are the
-        # previous level in order (a bimanual chain: no gather), else their positions
+        # previous level in order (a bimanual chain: no gather), else their positions (a list)
         self._levels: list[tuple[int, int, object]] = []
         for d in range(max(depth.values()) + 1):
             members = [f for f in order if depth[f] == d]
@@ -96,10 +97,10 @@ class FlatChain:
                 parents = (
                     "previous"
                     if above == list(range(previous_start, previous_stop))
-                    else torch.tensor(above, device=static.device)
+                    else above  # a list indexes torch and NumPy arrays alike
                 )
             self._levels.append((start, start + len(members), parents))
-        self._output = torch.tensor([position[f] for f in wanted], device=static.device)
+        output = [position[f] for f in wanted]
 
         eye = torch.eye(4, dtype=static.dtype, device=static.device)
         a0, a1, a2, a3 = [], [], [], []
@@ -127,21 +128,43 @@ class FlatChain:
             a1.append(k1)
             a2.append(k2)
             a3.append(k3)
-        self._a0, self._a1, self._a2 = (torch.stack(a) for a in (a0, a1, a2))
-        self._a3 = torch.stack(a3) if any(a.abs().sum() > 0 for a in a3) else None
-        self._input_index = torch.tensor(input_index, device=static.device)
+        a3_used = any(a.abs().sum() > 0 for a in a3)
+        tables = {
+            "a0": torch.stack(a0)[:, None],  # [K, 1, 4, 4]: broadcast over the batch
+            "a1": torch.stack(a1)[:, None],
+            "a2": torch.stack(a2)[:, None],
+            "a3": torch.stack(a3)[:, None] if a3_used else None,
+            "input_index": torch.tensor(input_index, device=static.device),
+            "output": torch.tensor(output, device=static.device),
+        }
+        self._tables = {
+            "torch": tables,  # the same constants for NumPy: small batches on the CPU, no grad
+            "numpy": {k: None if v is None else v.cpu().numpy() for k, v in tables.items()},
+        }
         self.n_inputs = len(joints)
 
     def __call__(self, q: torch.Tensor) -> torch.Tensor:
         """``[B, n_inputs]`` -> ``[frames, B, 4, 4]`` world transforms (pytorch-kinematics'
-        frame-major layout: each level's frames are one contiguous block for `torch.bmm`)."""
+        frame-major layout: each level's frames are one contiguous block for a batched
+        matmul)."""
+        return self._evaluate(
+            q, torch, torch.zeros((q.shape[0], 1), dtype=q.dtype, device=q.device)
+        )
+
+    def numpy(self, q: np.ndarray) -> np.ndarray:
+        """`__call__` in NumPy (the chain's dtype): for a few configurations without gradients,
+        where each torch operation's fixed cost (~5-10 us here) outweighs its work."""
+        q = np.asarray(q, dtype=self._tables["numpy"]["a0"].dtype)
+        return self._evaluate(q, np, np.zeros((q.shape[0], 1), dtype=q.dtype))
+
+    def _evaluate(self, q, xp, zero_column):
+        """The chain on ``xp`` (torch or numpy) arrays: one algorithm for both libraries."""
+        t = self._tables[xp.__name__]
         batch = q.shape[0]
-        padded = torch.cat([q, q.new_zeros(batch, 1)], dim=1)
-        value = padded.T[self._input_index][..., None, None]  # [K, B, 1, 1]
-        local = torch.addcmul(self._a0[:, None], value.sin(), self._a1[:, None])
-        local = torch.addcmul(local, 1 - value.cos(), self._a2[:, None])
-        if self._a3 is not None:
-            local = torch.addcmul(local, value, self._a3[:, None])
+        value = xp.concatenate([q, zero_column], 1).T[t["input_index"]][..., None, None]
+        local = t["a0"] + xp.sin(value) * t["a1"] + (1 - xp.cos(value)) * t["a2"]
+        if t["a3"] is not None:
+            local = local + value * t["a3"]
         local = local.reshape(-1, 4, 4)  # [K * B, 4, 4]: level k is rows start*B:stop*B
         start, stop, _ = self._levels[0]
         done = [local[start * batch : stop * batch]]
@@ -149,6 +172,6 @@ class FlatChain:
             if isinstance(parents, str):
                 above = done[-1]
             else:
-                above = torch.cat(done).view(-1, batch, 4, 4)[parents].reshape(-1, 4, 4)
-            done.append(torch.bmm(above, local[start * batch : stop * batch]))
-        return torch.cat(done).view(-1, batch, 4, 4)[self._output]
+                above = xp.concatenate(done).reshape(-1, batch, 4, 4)[parents].reshape(-1, 4, 4)
+            done.append(above @ local[start * batch : stop * batch])
+        return xp.concatenate(done).reshape(-1, batch, 4, 4)[t["output"]]

@@ -12,6 +12,7 @@ arm one-hot (2)]`` -> ``3 + N + 2`` (19 for the Panda pair, 17 for ALOHA).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from kstar_rl.robots.description import BimanualRobot
@@ -141,19 +142,24 @@ class RobotGraph:
             )
         return self.step_features(p).flatten(-3, -2)
 
-    def step_features(self, joint_positions: torch.Tensor) -> torch.Tensor:
+    def step_features(self, joint_positions):
         """``[..., t, N, 3]`` positions at any ``t`` timesteps -> ``[..., t, N, feature_dim]``:
         the features of each timestep depend on that timestep alone, so a history can carry
-        them from one step to the next (`RobotGraphFeatures`)."""
+        them from one step to the next (`RobotGraphFeatures`). Torch tensors (differentiable)
+        or NumPy arrays (an env's few rows: a torch operation's fixed cost dominates there)."""
         p = joint_positions
-        scale, offset = self._to_unit.to(p)  # 2 (p - lo) / (hi - lo) - 1 as one multiply-add
-        normalised = torch.addcmul(offset, p, scale)
-        diff = p.unsqueeze(-2) - p.unsqueeze(-3)  # [..., T, N, N, 3]
+        if isinstance(p, np.ndarray):
+            xp, (scale, offset), one_hot = np, self._to_unit.numpy(), self._arm_one_hot.numpy()
+            scale, offset, one_hot = (a.astype(p.dtype) for a in (scale, offset, one_hot))
+        else:
+            xp, (scale, offset), one_hot = torch, self._to_unit.to(p), self._arm_one_hot.to(p)
+        normalised = p * scale + offset  # 2 (p - lo) / (hi - lo) - 1 as one multiply-add
+        diff = p[..., :, None, :] - p[..., None, :, :]  # [..., T, N, N, 3]
         # sqrt with a zero-safe gradient on the diagonal (a joint's distance to itself).
-        squared = diff.square().sum(-1)
-        distances = torch.where(squared > 0, squared.clamp(min=1e-20).sqrt(), 0.0)
-        one_hot = self._arm_one_hot.to(p).expand(*p.shape[:-1], 2)
-        return torch.cat([normalised, distances, one_hot], dim=-1)
+        squared = (diff * diff).sum(-1)
+        distances = xp.where(squared > 0, xp.sqrt(squared.clip(min=1e-20)), 0.0)
+        one_hot = xp.broadcast_to(one_hot, (*p.shape[:-1], 2))
+        return xp.concatenate([normalised, distances, one_hot], -1)
 
     def features_from_joint_angles(
         self, joint_angles: torch.Tensor, kinematics: Kinematics

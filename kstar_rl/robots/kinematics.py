@@ -4,17 +4,23 @@ pytorch-kinematics reads the robot's kinematic description (the same file PlaCo 
 policy's kinematic loss, the graph features and the IK all see one geometry. The evaluation
 runs on `FlatChain`, the same chain reduced to the frames read here (5-6x faster than
 pytorch-kinematics' whole-tree pass at batch 1; docs/performance.md); gradients are autograd's.
+A few configurations without gradients (an env step, a keyframe's sampling) run in NumPy.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import pytorch_kinematics as pk
 import torch
 
 from kstar_rl.robots.description import BimanualRobot
 from kstar_rl.robots.flat_chain import FlatChain
+
+# up to this many configurations without gradients, FK runs in NumPy (`FlatChain.numpy`):
+# at batch 1, 30-odd torch operations cost ~5-10 us each, the same NumPy ones ~1-2 us
+NUMPY_ROWS = 16
 
 
 class FKResult(NamedTuple):
@@ -104,15 +110,26 @@ class Kinematics:
             )
         batch = q.shape[:-1]
         q = q.reshape(-1, n)
-        # full precision under mixed-precision autocast: millimetres matter here
+        if self.device.type == "cpu" and len(q) <= NUMPY_ROWS and not q.requires_grad:
+            # an env step's or a keyframe's FK: NumPy through to the outputs
+            parts = self._split(
+                self.flat.numpy(q.numpy()), batch, lambda a, *axes: a.transpose(axes)
+            )
+            return FKResult(*(torch.from_numpy(np.ascontiguousarray(p)) for p in parts))
         if torch.is_autocast_enabled(self.device.type):
+            # full precision under mixed-precision autocast: millimetres matter here
             with torch.autocast(self.device.type, enabled=False):
-                transforms = self.flat(q)  # [joint frames + TCP frames, B, 4, 4]
+                transforms = self.flat(q)
         else:  # entering the context costs more than a level of the chain at batch 1
             transforms = self.flat(q)
-        joints = transforms[:n, :, :3, 3].transpose(0, 1)
-        tcp = transforms[n:].transpose(0, 1)
-        return FKResult(
+        return FKResult(*self._split(transforms, batch, lambda a, *axes: a.permute(axes)))
+
+    def _split(self, transforms, batch: tuple, permute) -> tuple:
+        """``[joint frames + TCP frames, B, 4, 4]`` -> the `FKResult` fields, torch or NumPy."""
+        n = self.robot.n_joints
+        joints = permute(transforms[:n, :, :3, 3], 1, 0, 2)
+        tcp = permute(transforms[n:], 1, 0, 2, 3)
+        return (
             joints.reshape(*batch, n, 3),
             tcp[..., :3, 3].reshape(*batch, 2, 3),
             tcp[..., :3, :3].reshape(*batch, 2, 3, 3),

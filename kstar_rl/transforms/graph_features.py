@@ -14,6 +14,7 @@ rounding: FK of one timestep or of T is one batched matmul of another size).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from tensordict import NestedKey, TensorDictBase
 from torchrl.data import Unbounded
@@ -22,6 +23,7 @@ from torchrl.envs.transforms import Transform
 from kstar_rl.keys import JOINT_POS, OBSERVATION
 from kstar_rl.robots import Kinematics, RobotGraph
 from kstar_rl.robots.description import BimanualRobot
+from kstar_rl.robots.kinematics import NUMPY_ROWS
 
 JOINTS_KEY = (OBSERVATION, JOINT_POS)
 GRAPH_NODES_KEY = (OBSERVATION, "graph_nodes")
@@ -48,7 +50,7 @@ class RobotGraphFeatures(Transform):
         self.robot = robot
         self.graph = RobotGraph(robot, history=history, inter_arm_edges=inter_arm_edges)
         self.kinematics = Kinematics(robot)
-        self._carried: tuple | None = None  # (inference mode, angles, per-timestep features)
+        self._carried: tuple | None = None  # ((inference mode, NumPy), angles, features by step)
 
     @property
     def node_shape(self) -> tuple[int, int]:
@@ -68,23 +70,43 @@ class RobotGraphFeatures(Transform):
                 f"got {tuple(joint_angles.shape)}"
             )
         kinematics = self.kinematics.on(joint_angles.device)
-        mode = torch.is_inference_mode_enabled()
+        # an env's few rows go through NumPy (FK and features), whose operations cost ~1 us
+        # where torch's cost ~5-10 us; a batch, a GPU or a gradient stays in torch
+        in_numpy = (
+            joint_angles.device.type == "cpu"
+            and not joint_angles.requires_grad
+            and joint_angles[..., 0].numel() <= NUMPY_ROWS
+        )
+
+        def features(angles: torch.Tensor):
+            positions = kinematics(angles).joint_positions
+            return self.graph.step_features(positions.numpy() if in_numpy else positions)
+
+        key = (torch.is_inference_mode_enabled(), in_numpy)
         carried = self._carried
         if (
             carried is not None
             and self.graph.timesteps > 1
-            and carried[0] == mode
+            and carried[0] == key
             and carried[1].shape == joint_angles.shape
             and carried[1].device == joint_angles.device
             and torch.equal(carried[1][..., 1:, :], joint_angles[..., :-1, :])
         ):
-            newest = self.graph.step_features(kinematics(joint_angles[..., -1:, :]).joint_positions)
-            steps = torch.cat([carried[2][..., 1:, :, :], newest], dim=-3)
+            xp = np if in_numpy else torch
+            steps = xp.concatenate(
+                [carried[2][..., 1:, :, :], features(joint_angles[..., -1:, :])], -3
+            )
         else:
-            steps = self.graph.step_features(kinematics(joint_angles).joint_positions)
+            steps = features(joint_angles)
         if not joint_angles.requires_grad:
-            self._carried = (mode, joint_angles.detach().clone(), steps.detach())
-        return steps.flatten(-3, -2).to(joint_angles.dtype)
+            self._carried = (
+                key,
+                joint_angles.detach().clone(),
+                steps if in_numpy else steps.detach(),
+            )
+        nodes = steps.reshape(*steps.shape[:-3], -1, steps.shape[-1])
+        nodes = torch.from_numpy(np.ascontiguousarray(nodes)) if in_numpy else nodes
+        return nodes.to(joint_angles.dtype)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
         return self._call(tensordict_reset)
