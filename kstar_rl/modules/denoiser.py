@@ -24,7 +24,11 @@ class _Block(nn.Module):
         self.act = nn.Mish()
 
     def forward(self, x: torch.Tensor, gamma: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
-        h = self.act(torch.addcmul(beta, self.inner(self.norm(x)), 1 + gamma))
+        return self.modulated(x, 1 + gamma, beta)
+
+    def modulated(self, x: torch.Tensor, scale: torch.Tensor, beta: torch.Tensor) -> torch.Tensor:
+        """The block with FiLM's ``1 + gamma`` given (sampling computes it once per chain)."""
+        h = self.act(torch.addcmul(beta, self.inner(self.norm(x)), scale))
         return x + self.outer(h)
 
 
@@ -59,24 +63,24 @@ class ChunkDenoiser(nn.Module):
         self.blocks = nn.ModuleList(_Block(hidden, condition) for _ in range(blocks))
         self.out = nn.Sequential(nn.LayerNorm(hidden), nn.Linear(hidden, chunk * action_dim))
 
-    def prepare(self, condition: torch.Tensor, step_embeddings: torch.Tensor) -> list[torch.Tensor]:
-        """Every block's FiLM projection for one condition ``[B, C]`` at each of ``S`` steps
-        (``[S, step_dim]``): ``[S, B, 2 * hidden]`` per block, so that the denoising loop runs
-        only the MLP itself."""
-        prepared = []
+    def prepare(self, condition: torch.Tensor, step_embeddings: torch.Tensor) -> list[list]:
+        """Every block's FiLM modulation for one condition ``[B, C]`` at each of ``S`` steps
+        (``[S, step_dim]``): ``prepared[k][block] = (1 + gamma, beta)``, each ``[B, hidden]``,
+        so that the denoising loop runs only the MLP itself (no indexing, no ``1 + gamma``)."""
+        per_block = []
         for block in self.blocks:
             weight, bias = block.film.project.weight, block.film.project.bias
             base = nn.functional.linear(condition, weight[:, : self.condition_dim], bias)
             step = nn.functional.linear(step_embeddings, weight[:, self.condition_dim :])
-            prepared.append(base.unsqueeze(0) + step.unsqueeze(1))
-        return prepared
+            gamma, beta = (base.unsqueeze(0) + step.unsqueeze(1)).chunk(2, dim=-1)
+            per_block.append(zip((1 + gamma).unbind(0), beta.unbind(0), strict=True))
+        return [list(step) for step in zip(*per_block, strict=True)]
 
-    def denoise(self, noisy: torch.Tensor, k: int, prepared: list[torch.Tensor]) -> torch.Tensor:
+    def denoise(self, noisy: torch.Tensor, k: int, prepared: list[list]) -> torch.Tensor:
         """The noise prediction at the k-th prepared step."""
         x = self.inp(noisy.flatten(1))
-        for block, film in zip(self.blocks, prepared, strict=True):
-            gamma, beta = film[k].chunk(2, dim=-1)
-            x = block(x, gamma, beta)
+        for block, (scale, beta) in zip(self.blocks, prepared[k], strict=True):
+            x = block.modulated(x, scale, beta)
         return self.out(x).unflatten(-1, (self.chunk, self.action_dim))
 
     def forward(self, noisy: torch.Tensor, step: torch.Tensor, condition: torch.Tensor):

@@ -67,9 +67,9 @@ class GraphEncoder(nn.Module):
         x = nodes.float()
         adjacency = self.adjacency.expand(x.shape[0], -1, -1)
         for conv in self.convs:
-            if type(conv) is DenseGCNConv and not conv.improved:
-                x = torch.matmul(self.gcn_adjacency, conv.lin(x))
-                x = x if conv.bias is None else x + conv.bias
+            if type(conv) is DenseGCNConv and not conv.improved and conv.bias is not None:
+                normalised = self.gcn_adjacency.expand(x.shape[0], -1, -1)
+                x = torch.baddbmm(conv.bias, normalised, conv.lin(x))  # A X W + b in one op
             else:
                 x = conv(x, adjacency)
             x = self.act(x)
