@@ -18,7 +18,7 @@ def as_finite_vector(value, size: int, name: str, layout: str = "") -> np.ndarra
     v = np.asarray(value, dtype=np.float64)
     if v.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},){layout}, got {v.shape}")
-    if not np.all(np.isfinite(v)):
+    if not np.isfinite(v).all():  # the method: np.all's dispatch costs more than the test
         raise ValueError(f"{name} must be finite, got {v.tolist()}")
     return v
 

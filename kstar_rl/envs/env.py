@@ -218,7 +218,7 @@ class BimanualEnv(KeyframeEnv):
     def parse_joint_action(self, action) -> tuple[np.ndarray, np.ndarray, bool]:
         a = as_finite_vector(action, self.action_space.shape[0], ACTION)
         clipped_action = np.minimum(np.maximum(a, self._action_low), self._action_high)
-        clipped = not np.array_equal(clipped_action, a)
+        clipped = bool((clipped_action != a).any())
         n = self.robot.n_joints
         return clipped_action[:n], clipped_action[n:], clipped
 
