@@ -8,6 +8,7 @@ instruction. Everything else â€” robots, table, cameras, control, observations â
 from __future__ import annotations
 
 import abc
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -193,18 +194,20 @@ def touching(data: mujoco.MjData, mask_a: np.ndarray, mask_b: np.ndarray) -> boo
 
 
 def rectangles_overlap(centre_a, half_a, yaw_a, centre_b, half_b, yaw_b) -> bool:
-    """Whether two oriented rectangles in the plane intersect (separating-axis test)."""
+    """Whether two oriented rectangles in the plane intersect (separating-axis test).
 
-    def axes(yaw):
-        c, s = np.cos(yaw), np.sin(yaw)
-        return np.array([[c, s], [-s, c]])
+    Scalar arithmetic: a success check runs it every control step, and NumPy's per-call cost
+    on 2-vectors made it most of push_box's env overhead (docs/performance.md)."""
+    ca, sa, cb, sb = math.cos(yaw_a), math.sin(yaw_a), math.cos(yaw_b), math.sin(yaw_b)
+    a_axes, b_axes = ((ca, sa), (-sa, ca)), ((cb, sb), (-sb, cb))
+    half_a, half_b = (float(half_a[0]), float(half_a[1])), (float(half_b[0]), float(half_b[1]))
+    dx, dy = float(centre_b[0]) - float(centre_a[0]), float(centre_b[1]) - float(centre_a[1])
 
-    a_axes, b_axes = axes(yaw_a), axes(yaw_b)
-    delta = np.asarray(centre_b, float)[:2] - np.asarray(centre_a, float)[:2]
-    for axis in (*a_axes, *b_axes):
-        radius_a = np.sum(np.abs(a_axes @ axis) * half_a)
-        radius_b = np.sum(np.abs(b_axes @ axis) * half_b)
-        if abs(delta @ axis) > radius_a + radius_b:
+    def radius(axes, half, ux, uy) -> float:
+        return sum(abs(x * ux + y * uy) * h for (x, y), h in zip(axes, half, strict=True))
+
+    for ux, uy in (*a_axes, *b_axes):
+        if abs(dx * ux + dy * uy) > radius(a_axes, half_a, ux, uy) + radius(b_axes, half_b, ux, uy):
             return False
     return True
 
