@@ -82,7 +82,7 @@ def kstar_calls(name: str, config: KStarConfig, cameras: tuple, batch: int = 64)
 
         calls[(name, k)] = infer
     loss_fn = KStarDiffuserLoss(model)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=2e-4)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=2e-4, fused=True)  # as training runs
 
     def train_step():
         model.train()
