@@ -118,3 +118,23 @@ def test_temporal_ensembling_averages_every_plan_made_for_this_keyframe():
         KStarActor(model, ensemble=-1.0)
     with pytest.raises(KeyError, match="ensemble needs 'is_init'"):
         KStarActor(model, ensemble=0.01)(policy_env("lift_ball", history=2).reset(seed=0))
+
+
+def test_small_cpu_batches_sample_on_one_thread_and_the_setting_is_restored():
+    from kstar_rl.modules.example_batch import policy_batch
+
+    model = KStarDiffuser(KStarConfig.cpu()).eval()
+    seen = []
+    model.denoiser.out.register_forward_hook(lambda *_: seen.append(torch.get_num_threads()))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        KStarActor(model, steps=2)(policy_batch(batch=1).select("observation"))
+        KStarActor(model, steps=2)(policy_batch(batch=9).select("observation"))
+        KStarActor(model, steps=2, threads=2)(policy_batch(batch=1).select("observation"))
+        assert seen == [1, 1, 2, 2, 2, 2]  # one row, nine rows (torch's 2), forced 2
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    with pytest.raises(ValueError, match="threads must be a positive integer or None, got 0"):
+        KStarActor(model, threads=0)
