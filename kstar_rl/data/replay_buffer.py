@@ -33,6 +33,7 @@ def keyframe_replay_buffer(
     anchor_last: bool = False,
     held_out: tuple[int, ...] = (),
     only: tuple[int, ...] | None = None,
+    image_history: bool = True,
 ) -> TensorDictReplayBuffer:
     """A replay buffer whose ``sample()`` is a batch of keyframe windows.
 
@@ -44,9 +45,21 @@ def keyframe_replay_buffer(
     poses reached), see `kstar_rl.data.windows`. ``anchor_last``: the last keyframe of each
     episode is an anchor too, whose targets hold it (`KeyframeWindowSampler`). ``held_out``:
     episode indices never sampled; ``only``: sample just these (a validation split).
+    ``image_history=False``: images of the anchor keyframe only (``[B, 1, ...]``), read at that
+    frame alone (the storage's `ZarrStorage.image_column`): what the policy's vision encoder
+    reads, at a seventh of the image reads of a window.
     """
     if not isinstance(storage, ZarrStorage):
         storage = ZarrStorage(storage, mode="r", cache=cache)
+    wanted = None if image_history else history  # the anchor's column of the windows
+    if storage.image_column not in (None, wanted):
+        raise ValueError(
+            f"{storage.store_path} already serves windows whose images are read at column "
+            f"{storage.image_column} only; open the store again for windows with "
+            f"image_history={image_history} and history={history}"
+        )
+    if wanted is not None:
+        storage.image_column = wanted
     writer = ImmutableDatasetWriter() if storage.mode == "r" else EpisodeWriter()
     return TensorDictReplayBuffer(
         storage=storage,
@@ -61,7 +74,13 @@ def keyframe_replay_buffer(
         ),
         writer=writer,
         transform=Compose(
-            KeyframeWindow(history, chunk, observation_keys, action_source=action_source),
+            KeyframeWindow(
+                history,
+                chunk,
+                observation_keys,
+                action_source=action_source,
+                image_history=image_history,
+            ),
             *(transforms or []),
         ),
         batch_size=batch_size,

@@ -201,7 +201,9 @@ class KeyframeWindow(Transform):
     first, the anchor last), ``action`` ``[B, m, 8 * n_arms]`` (per arm: position, (w, x, y, z)
     quaternion, gripper: the env's keyframe action; commanded or measured, see the module's
     docstring) and ``target_joint_pos`` ``[B, m, n_joints]`` (for the kinematic loss). Image groups
-    present in the frames (``rgb``, ``depth``, ``points``) are observations too.
+    present in the frames (``rgb``, ``depth``, ``points``) are observations too: ``[B, n+1, ...]``,
+    or with ``image_history=False`` the anchor's alone, ``[B, 1, ...]`` (the policy's vision
+    encoder reads only the newest views).
 
     A replay-buffer transform only: it changes the batch shape, so it does not run in an env.
     """
@@ -218,8 +220,10 @@ class KeyframeWindow(Transform):
         out_joint_key: NestedKey = TARGET_JOINT_POS,
         action_source: str = "command",
         command_key: NestedKey = ACTION,
+        image_history: bool = True,
     ):
         super().__init__(in_keys=[], out_keys=[])
+        self.image_history = bool(image_history)
         if history < 0 or chunk < 1:
             raise ValueError(f"history must be >= 0 and chunk >= 1, got {history}, {chunk}")
         self.history, self.chunk = int(history), int(chunk)
@@ -260,9 +264,11 @@ class KeyframeWindow(Transform):
         observation = TensorDict({}, batch_size=tensordict.shape[:1])
         for key in self.observation_keys:
             observation.set(key, tensordict.get(key)[:, past])
+        anchor = slice(self.history, self.history + 1)
         for group in IMAGE_MODALITIES:
             if group in tensordict.keys():
-                observation.set(group, tensordict.get(group)[:, past])
+                images = tensordict.get(group)[:, past if self.image_history else anchor]
+                observation.set(group, images)
         if self.action_source == "command":  # [B, m, 8 * arms], as sent
             action = tensordict.get(self.command_key)[:, self.history + 1 + self.chunk :]
         else:

@@ -80,6 +80,10 @@ class ZarrStorage(Storage):
             (Hz) and optionally ``instruction``; plus any JSON-serialisable extras.
         storage_options: passed to fsspec for URLs.
         keyframe_rule: the rule used when an appended episode comes without keyframes.
+
+    Attributes:
+        image_column: None (default), or the window column whose images a ``[B, W]`` `get`
+            reads for every column (`keyframe_replay_buffer(image_history=False)` sets it).
     """
 
     def __init__(
@@ -100,6 +104,7 @@ class ZarrStorage(Storage):
         self.mode = mode
         self.cache = bool(cache)
         self.max_cache_bytes = int(max_cache_bytes)
+        self.image_column: int | None = None
         self.storage_options = dict(storage_options or {})
         self._given_rule = keyframe_rule
         self.keyframe_rule = keyframe_rule or KeyframeRule()
@@ -579,24 +584,48 @@ class ZarrStorage(Storage):
     def get(self, index) -> TensorDict:
         """The frames at ``index``, plus ``episode`` (int64: each frame's episode index,
         computed from the episode ends, not stored): TorchRL's default trajectory key, so
-        ``SliceSampler(num_slices=...)`` samples within episodes."""
+        ``SliceSampler(num_slices=...)`` samples within episodes.
+
+        With `image_column` set, a ``[B, W]`` index (windows of W frames) reads the image
+        groups only at that column and shows that frame at every column of its row (a
+        broadcast view, no copy): for a policy that sees the anchor's images alone, 6 of a
+        7-frame window's image reads are saved (docs/performance.md)."""
+        column = self.image_column
+        if column is not None and _is_integer_tensor(index) and index.ndim == 2:
+            images = [p for p in self._arrays if p.split("/", 1)[0] in IMAGE_MODALITIES]
+            if images:
+                return self._window_frames(index, column, images)
+        return self._frames(index, list(self._arrays))
+
+    def _window_frames(self, index: torch.Tensor, column: int, images: list[str]) -> TensorDict:
+        if not -index.shape[1] <= column < index.shape[1]:
+            raise IndexError(f"image_column {column} is outside windows of {index.shape[1]} frames")
+        frames = self._frames(index, [p for p in self._arrays if p not in images])
+        anchors = self._frames(index[:, column], images).exclude(EPISODE)
+        frames.update(anchors.unsqueeze(1).expand(*index.shape))
+        return frames
+
+    def _frames(self, index, paths: list[str]) -> TensorDict:
+        """`get` of the arrays at ``paths`` only."""
         if self._cached is not None and _is_integer_tensor(index):
             # the sampler's hot path: index the in-memory TensorDict directly
             n = len(self)
             if index.numel() and (int(index.min()) < -n or int(index.max()) >= n):
                 raise IndexError(f"rows {index.min()}..{index.max()} out of range for {n} frames")
             rows = index.reshape(-1) % max(n, 1)
-            return self._with_episode(self._gather(rows, index.shape), rows, index.shape)
+            return self._with_episode(self._gather(rows, index.shape, paths), rows, index.shape)
         rows, shape = self._rows(index)
         if self._cached is not None:
             if shape == (len(self),) and np.array_equal(rows, np.arange(len(self))):
                 whole = self._cached.copy()  # storage[:] (SliceSampler's scan): no data copied
+                whole = whole.select(*map(layout.path_to_key, paths), strict=False)
                 return self._with_episode(whole, torch.as_tensor(rows), shape)
-            frames = self._gather(torch.as_tensor(rows), shape)
+            frames = self._gather(torch.as_tensor(rows), shape, paths)
             return self._with_episode(frames, torch.as_tensor(rows), shape)
         unique, inverse = np.unique(rows, return_inverse=True)
         values = {}
-        for path, array in self._arrays.items():
+        for path in paths:
+            array = self._arrays[path]
             values[path] = np.take(self._reader.read(path, array, unique), inverse, axis=0)
         frames = _to_tensordict(values, (len(rows),)).reshape(shape)
         return self._with_episode(frames, torch.as_tensor(rows), shape)
@@ -607,10 +636,13 @@ class ZarrStorage(Storage):
         frames.set(EPISODE, episode.reshape(tuple(shape)))
         return frames
 
-    def _gather(self, rows: torch.Tensor, shape: tuple[int, ...]) -> TensorDict:
+    def _gather(self, rows: torch.Tensor, shape: tuple[int, ...], paths: list[str]) -> TensorDict:
         """Rows of the in-memory copy; ``index_select`` is ~30x faster than fancy indexing
         for image rows on CPU (bench/data.py)."""
-        return self._cached.apply(
+        cached = self._cached
+        if len(paths) != len(self._arrays):
+            cached = cached.select(*map(layout.path_to_key, paths), strict=False)
+        return cached.apply(
             lambda t: t.index_select(0, rows).reshape((*shape, *t.shape[1:])),
             batch_size=torch.Size(shape),
         )

@@ -171,6 +171,7 @@ def build_run(settings: TrainSettings) -> Run:
                 only=episodes if split == "validation" else None,
                 cache=settings.cache,
                 prefetch=(settings.prefetch or None) if split == "train" else None,
+                image_history=False,  # the vision encoder reads the newest views only
             )
             for storage, transforms, episodes in zip(stores, per_store, held_out, strict=True)
         ]

@@ -167,3 +167,45 @@ def test_window_table_follows_writes_and_the_buffer_generator(store_path):
         torch.manual_seed(len(draws))  # the global generator differs each time: not used
         draws.append(buffer.sample()["index"])
     assert torch.equal(draws[0], draws[1]) and not torch.equal(draws[0], draws[2])
+
+
+@pytest.mark.parametrize("cache", [True, False])
+def test_anchor_only_images_equal_the_windows_newest_and_read_a_seventh(storage, cache):
+    path = storage.store_path
+    keys = ("tcp_pose", "gripper")
+    full = keyframe_replay_buffer(
+        ZarrStorage(path, cache=cache), batch_size=16, observation_keys=keys
+    )
+    lean_storage = ZarrStorage(path, cache=cache)
+    read_rows = []
+    if not cache:
+        read = lean_storage._reader.read
+
+        def counting(key, array, rows):
+            if key.startswith("rgb/"):
+                read_rows.append(len(rows))
+            return read(key, array, rows)
+
+        lean_storage._reader.read = counting
+    lean = keyframe_replay_buffer(
+        lean_storage, batch_size=16, observation_keys=keys, image_history=False
+    )
+    torch.manual_seed(3)
+    a = full.sample()
+    torch.manual_seed(3)
+    b = lean.sample()
+    assert torch.equal(a["index"], b["index"])
+    assert a["observation", "rgb", "front"].shape == (16, 3, 8, 8, 3)
+    assert b["observation", "rgb", "front"].shape == (16, 1, 8, 8, 3)
+    assert torch.equal(
+        b["observation", "rgb", "front"][:, 0], a["observation", "rgb", "front"][:, -1]
+    )
+    for key in ("action", "target_joint_pos", ("observation", "tcp_pose")):
+        assert torch.equal(a[key], b[key])
+    if not cache:  # the anchors' frames only, not every frame of the windows
+        anchors, everything = (len(torch.unique(i)) for i in (a["index"][:, 2], a["index"]))
+        assert sum(read_rows) == anchors < everything
+    with pytest.raises(
+        ValueError, match="already serves windows whose images are read at column 2"
+    ):
+        keyframe_replay_buffer(lean_storage, observation_keys=keys)
