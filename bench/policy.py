@@ -1,6 +1,7 @@
 """Policy speed side by side (docs/performance.md): KStar vs DP-EE vs TorchRL's DiffusionActor.
 
     python bench/policy.py [--repeats 30] [--threads 2] [--store IMAGE_STORE] [--no-image]
+                           [--no-compile]
 
 On the same synthetic inputs (CPU preset, Panda, history 2, chunk 2): inference latency at
 batch 1 for 1, 10 and 100 sampling steps (DDIM), and one training step (forward, backward,
@@ -9,6 +10,8 @@ their graph nodes from the joint angles themselves, as in an evaluation. TorchRL
 `DiffusionActor` + `DiffusionBCLoss` at equal sizes (the same flattened low-dim input, the same
 2 x 20 action numbers, its default 256-wide MLP) is the reference; its latency is its faster of
 one and ``--threads`` intra-op threads (KStarActor samples a batch of 1 on one thread).
+
+The low-dim policies are also timed with ``KStarActor(compile=True)`` at 10 steps.
 
 Rows are timed round-robin (one call of each, repeated), so a slow spell of a shared machine
 hits every row alike, and the ratios the targets name are printed against them.
@@ -64,7 +67,9 @@ def round_robin(calls: dict, repeats: int) -> dict:
     return {name: statistics.median(s) for name, s in samples.items()}
 
 
-def kstar_calls(name: str, config: KStarConfig, cameras: tuple, batch: int = 64) -> tuple:
+def kstar_calls(
+    name: str, config: KStarConfig, cameras: tuple, batch: int = 64, compiled: bool = False
+) -> tuple:
     """(parameters in M, {(name, k): keyframe call, (name, "train"): training step})."""
     torch.manual_seed(0)
     model = KStarDiffuser(config)
@@ -81,6 +86,15 @@ def kstar_calls(name: str, config: KStarConfig, cameras: tuple, batch: int = 64)
                 actor(one.clone())
 
         calls[(name, k)] = infer
+    if compiled:  # KStarActor(compile=True) at 10 steps (compiled by the warm-up call)
+        fast = KStarActor(model.eval(), steps=10, sampler="ddim", compile=True)
+
+        def infer_compiled():
+            model.eval()
+            with set_exploration_type(ExplorationType.DETERMINISTIC):
+                fast(one.clone())
+
+        calls[(name, "compiled")] = infer_compiled
     loss_fn = KStarDiffuserLoss(model)
     optimizer = torch.optim.AdamW(model.parameters(), lr=2e-4, fused=True)  # as training runs
 
@@ -147,7 +161,7 @@ def graph_calls() -> dict:
     return {"graph sliding": sliding, "graph unseen": unseen}
 
 
-def low_dim_tables(repeats: int, threads: int, image: bool) -> None:
+def low_dim_tables(repeats: int, threads: int, image: bool, compiled: bool) -> None:
     low_dim = KStarConfig.cpu()
     rows = [(KSTAR, low_dim, ()), (DP_EE, low_dim.dp_ee(), ())]
     if image:
@@ -159,7 +173,8 @@ def low_dim_tables(repeats: int, threads: int, image: bool) -> None:
         ]
     params, calls = {}, {}
     for name, config, cameras in rows:
-        params[name], made = kstar_calls(name, config, cameras)
+        low = name in (KSTAR, DP_EE)
+        params[name], made = kstar_calls(name, config, cameras, compiled=compiled and low)
         calls.update(made)
     params["TorchRL"], made = torchrl_calls(threads)
     calls.update(made)
@@ -177,6 +192,12 @@ def low_dim_tables(repeats: int, threads: int, image: bool) -> None:
     for label, a, b, target in TARGETS:
         ratio = ms[a] / ms[b]
         print(f"| {label} | {ratio:.2f}x | <= {target}x | {'yes' if ratio <= target else 'no'} |")
+    if compiled:
+        ratio = ms[(KSTAR, "compiled")] / ms[("TorchRL", 10)]
+        print(
+            f"| KStar (compile=True) / DiffusionActor, 10 steps | {ratio:.2f}x | <= 3.0x | "
+            f"{'yes' if ratio <= 3.0 else 'no'} |"
+        )
     sliding = ms["graph sliding"]
     print(
         f"| RobotGraphFeatures per env step (sliding history, batch 1) | {sliding:.2f} ms | "
@@ -184,6 +205,12 @@ def low_dim_tables(repeats: int, threads: int, image: bool) -> None:
     )
     print(f"\nRobotGraphFeatures on a history it has not seen (3 FK timesteps): "
           f"{ms['graph unseen']:.2f} ms")  # fmt: skip
+    if compiled:
+        print(
+            f"KStarActor(compile=True), 10 DDIM steps, batch 1: KStar "
+            f"{ms[(KSTAR, 'compiled')]:.1f} ms, DP-EE {ms[(DP_EE, 'compiled')]:.1f} ms "
+            f"(eager: {ms[(KSTAR, 10)]:.1f}, {ms[(DP_EE, 10)]:.1f})"
+        )
 
 
 def record_image_store(folder: Path, observation) -> str:
@@ -245,10 +272,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--store", help="an image store recorded for the image_cpu preset")
     parser.add_argument("--no-image", action="store_true", help="the low-dim rows only")
+    parser.add_argument(
+        "--no-compile", action="store_true", help="skip the compiled rows (~40 s of compiling)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads\n")
-    low_dim_tables(args.repeats, args.threads, image=not args.no_image)
+    low_dim_tables(args.repeats, args.threads, not args.no_image, not args.no_compile)
     if not args.no_image:
         image_tables(args.repeats, args.store)
 

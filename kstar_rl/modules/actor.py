@@ -57,6 +57,10 @@ class KStarActor(TensorDictModuleBase):
         ``n_execute`` must be 1.
     threads: intra-op CPU threads while sampling (None: one for up to ``small_batch`` rows,
         torch's setting above that).
+    compile: DDIM sampling through one `torch.compile`d denoising step (the step index a
+        tensor, so one compile serves every step; seconds on first use per batch shape). On
+        the 2-core CPU a step is 1.4x faster alone and a keyframe within noise of eager
+        (docs/performance.md); meant for machines where per-op overhead dominates more.
     """
 
     small_batch = 8
@@ -71,8 +75,10 @@ class KStarActor(TensorDictModuleBase):
         n_execute: int = 1,
         ensemble: float | None = None,
         threads: int | None = None,
+        compile: bool = False,
     ):
         super().__init__()
+        self.compile = bool(compile)
         if threads is not None and (
             isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
         ):
@@ -123,7 +129,8 @@ class KStarActor(TensorDictModuleBase):
         if threads is None and flat.device.type == "cpu" and len(flat) <= self.small_batch:
             threads = 1
         with cpu_threads(threads):
-            return self.model.sample(flat, self.steps, self.sampler, generators)
+            extra = {"compiled": True} if self.compile else {}  # wrapped `sample`s keep working
+            return self.model.sample(flat, self.steps, self.sampler, generators, **extra)
 
     def _episode_starts(self, tensordict: TensorDictBase, rows: int) -> torch.Tensor:
         if IS_INIT not in tensordict.keys():

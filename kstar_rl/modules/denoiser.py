@@ -63,23 +63,46 @@ class ChunkDenoiser(nn.Module):
         self.blocks = nn.ModuleList(_Block(hidden, condition) for _ in range(blocks))
         self.out = nn.Sequential(nn.LayerNorm(hidden), nn.Linear(hidden, chunk * action_dim))
 
-    def prepare(self, condition: torch.Tensor, step_embeddings: torch.Tensor) -> list[list]:
-        """Every block's FiLM modulation for one condition ``[B, C]`` at each of ``S`` steps
-        (``[S, step_dim]``): ``prepared[k][block] = (1 + gamma, beta)``, each ``[B, hidden]``,
-        so that the denoising loop runs only the MLP itself (no indexing, no ``1 + gamma``)."""
-        per_block = []
+    def _film_steps(self, condition: torch.Tensor, step_embeddings: torch.Tensor) -> list:
+        """Per block, (1 + gamma, beta) ``[S, B, hidden]`` for one condition at S steps."""
+        out = []
         for block in self.blocks:
             weight, bias = block.film.project.weight, block.film.project.bias
             base = nn.functional.linear(condition, weight[:, : self.condition_dim], bias)
             step = nn.functional.linear(step_embeddings, weight[:, self.condition_dim :])
             gamma, beta = (base.unsqueeze(0) + step.unsqueeze(1)).chunk(2, dim=-1)
-            per_block.append(zip((1 + gamma).unbind(0), beta.unbind(0), strict=True))
+            out.append((1 + gamma, beta))
+        return out
+
+    def prepare(self, condition: torch.Tensor, step_embeddings: torch.Tensor) -> list[list]:
+        """Every block's FiLM modulation for one condition ``[B, C]`` at each of ``S`` steps
+        (``[S, step_dim]``): ``prepared[k][block] = (1 + gamma, beta)``, each ``[B, hidden]``,
+        so that the denoising loop runs only the MLP itself (no indexing, no ``1 + gamma``)."""
+        per_block = [
+            zip(s.unbind(0), b.unbind(0), strict=True)
+            for s, b in self._film_steps(condition, step_embeddings)
+        ]
         return [list(step) for step in zip(*per_block, strict=True)]
+
+    def prepare_stacked(self, condition: torch.Tensor, step_embeddings: torch.Tensor):
+        """`prepare` as two tensors ``[S, blocks, B, hidden]`` (scales, shifts), for a step
+        indexed by a tensor (`denoise_stacked`)."""
+        scales, betas = zip(*self._film_steps(condition, step_embeddings), strict=True)
+        return torch.stack(scales, 1), torch.stack(betas, 1)
 
     def denoise(self, noisy: torch.Tensor, k: int, prepared: list[list]) -> torch.Tensor:
         """The noise prediction at the k-th prepared step."""
+        return self._modulated(noisy, prepared[k])
+
+    def denoise_stacked(self, noisy, k: torch.Tensor, scales, betas) -> torch.Tensor:
+        """`denoise` at the step a 1-element tensor ``k`` selects in `prepare_stacked`'s
+        tensors (`index_select`: a traced operation, where ``scales[k]`` would read k out)."""
+        film = zip(scales.index_select(0, k)[0], betas.index_select(0, k)[0], strict=True)
+        return self._modulated(noisy, film)
+
+    def _modulated(self, noisy: torch.Tensor, film) -> torch.Tensor:
         x = self.inp(noisy.flatten(1))
-        for block, (scale, beta) in zip(self.blocks, prepared[k], strict=True):
+        for block, (scale, beta) in zip(self.blocks, film, strict=True):
             x = block.modulated(x, scale, beta)
         return self.out(x).unflatten(-1, (self.chunk, self.action_dim))
 

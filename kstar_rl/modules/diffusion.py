@@ -13,6 +13,7 @@ bookkeeping per call, half of a CPU denoising step (docs/performance.md).
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Callable
 
 import torch
@@ -50,16 +51,50 @@ class DDIMUpdate:
 
     def __call__(self, output: torch.Tensor, k: int, sample: torch.Tensor) -> torch.Tensor:
         """The sample before the k-th timestep's from the model's ``output`` at it."""
-        root_alpha, root_beta, root_alpha_prev, direction = self.coefficients[k]
-        if self.prediction_type == "epsilon":
-            original = (sample - root_beta * output) / root_alpha
-            epsilon = output
-        else:
-            original = output
-            epsilon = (sample - root_alpha * original) / root_beta
-        if self.clip is not None:
-            original = original.clamp(-self.clip, self.clip)
-        return root_alpha_prev * original + direction * epsilon
+        return ddim_arithmetic(
+            output, sample, self.coefficients[k], self.prediction_type == "epsilon", self.clip
+        )
+
+    def table(self, device: torch.device | str = "cpu") -> torch.Tensor:
+        """``[S, 4]`` the coefficients, indexed by a step tensor in `ddim_step`."""
+        return torch.stack([torch.stack(c) for c in self.coefficients]).to(device)
+
+
+def ddim_arithmetic(output, sample, coefficients, epsilon: bool, clip: float | None):
+    """diffusers' deterministic DDIM update, in its order, on (sqrt alpha_t, sqrt(1 - alpha_t),
+    sqrt alpha_prev, direction) given as scalars or 0-d tensors."""
+    root_alpha, root_beta, root_alpha_prev, direction = coefficients
+    if epsilon:
+        original = (sample - root_beta * output) / root_alpha
+        noise = output
+    else:
+        original = output
+        noise = (sample - root_alpha * original) / root_beta
+    if clip is not None:
+        original = original.clamp(-clip, clip)
+    return root_alpha_prev * original + direction * noise
+
+
+def ddim_step(denoiser, x, k, scales, betas, table, epsilon: bool, clip: float | None):
+    """One denoising step and its DDIM update with the step index a tensor ``k`` ``[1]``: a compiled
+    copy serves every step of a chain without recompiling (`KStarActor(compile=True)`)."""
+    output = denoiser.denoise_stacked(x, k, scales, betas)
+    return ddim_arithmetic(output, x, table.index_select(0, k)[0].unbind(-1), epsilon, clip)
+
+
+_COMPILED_STEPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def compiled_ddim_step(denoiser):
+    """`ddim_step` for ``denoiser`` under `torch.compile`, built once per denoiser (the module
+    closed over, not passed: guards on a module argument cost as much as the step saves)."""
+    if denoiser not in _COMPILED_STEPS:
+
+        def step(_, x, k, scales, betas, table, epsilon, clip):
+            return ddim_step(denoiser, x, k, scales, betas, table, epsilon, clip)
+
+        _COMPILED_STEPS[denoiser] = torch.compile(step, dynamic=False)
+    return _COMPILED_STEPS[denoiser]
 
 
 class ChunkDiffusion:
@@ -124,15 +159,30 @@ class ChunkDiffusion:
         scheduler = self.sampler(kind, steps)
         x = randn_tensor(shape, generator=generator, device=torch.device(device))
         if kind == "ddim":
-            if steps not in self._ddim_updates:
-                self._ddim_updates[steps] = DDIMUpdate(scheduler)
-            update = self._ddim_updates[steps]
+            update = self.ddim_update(steps)
             for k in range(len(scheduler.timesteps)):
                 x = update(denoise(x, k), k, x)
         else:
             for k, t in enumerate(scheduler.timesteps):
                 output = denoise(x, k)
                 x = scheduler.step(output, t, x, generator=generator).prev_sample
+        return x.clamp(-1, 1)
+
+    def ddim_update(self, steps: int) -> DDIMUpdate:
+        if steps not in self._ddim_updates:
+            self._ddim_updates[steps] = DDIMUpdate(self.sampler("ddim", steps))
+        return self._ddim_updates[steps]
+
+    @torch.inference_mode()
+    def sample_stacked(self, denoiser, scales, betas, shape, steps, step=ddim_step, generator=None):
+        """The DDIM chain through ``step`` (`ddim_step` or its compiled copy) on the denoiser's
+        stacked modulation (`ChunkDenoiser.prepare_stacked`)."""
+        update = self.ddim_update(steps)
+        table = update.table(scales.device)
+        x = randn_tensor(shape, generator=generator, device=scales.device)
+        epsilon = update.prediction_type == "epsilon"
+        for k in torch.arange(steps, device=scales.device).unsqueeze(1):  # [1] each
+            x = step(denoiser, x, k, scales, betas, table, epsilon, update.clip)
         return x.clamp(-1, 1)
 
     def timesteps(self, kind: str, steps: int) -> torch.Tensor:

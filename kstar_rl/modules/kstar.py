@@ -41,7 +41,7 @@ from kstar_rl.keys import (
 from kstar_rl.modules.action_codec import ActionCodec
 from kstar_rl.modules.config import KStarConfig
 from kstar_rl.modules.denoiser import ChunkDenoiser
-from kstar_rl.modules.diffusion import ChunkDiffusion
+from kstar_rl.modules.diffusion import ChunkDiffusion, compiled_ddim_step
 from kstar_rl.modules.fusion import FiLMFusion
 from kstar_rl.modules.graph_encoder import GraphEncoder
 from kstar_rl.modules.kinematic_head import KinematicHead
@@ -407,19 +407,35 @@ class KStarDiffuser(nn.Module):
         steps: int | None = None,
         sampler: str | None = None,
         generator: torch.Generator | list[torch.Generator] | None = None,
+        compiled: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """-> (env keyframe actions ``[B, m, 8 * arms]``, predicted joints or None);
-        ``generator``: one, or one per row."""
+        ``generator``: one, or one per row. ``compiled``: DDIM steps through one
+        `torch.compile`d step function (compiled on first use per batch shape)."""
         c = self.config
         kind, steps = sampler or c.sampler, steps or c.inference_steps
         conditioning = self.condition(observation)
         features = conditioning.features
         timesteps = self.diffusion.timesteps(kind, steps).to(features.device)
-        prepared = self.denoiser.prepare(features, self.denoiser.step(timesteps))
+        embeddings = self.denoiser.step(timesteps)
         batch = features.shape[0]
+        shape = (batch, c.chunk, self.codec.model_dim)
+        if compiled and kind == "ddim":
+            scales, betas = self.denoiser.prepare_stacked(features, embeddings)
+            chunk = self.diffusion.sample_stacked(
+                self.denoiser,
+                scales,
+                betas,
+                shape,
+                steps,
+                compiled_ddim_step(self.denoiser),
+                generator,
+            )
+            return self.codec.decode(chunk), conditioning.joints
+        prepared = self.denoiser.prepare(features, embeddings)
         chunk = self.diffusion.sample(
             lambda x, k: self.denoiser.denoise(x, k, prepared),
-            (batch, c.chunk, self.codec.model_dim),
+            shape,
             kind,
             steps,
             generator,

@@ -26,3 +26,52 @@ def test_ddim_update_refuses_what_it_does_not_cover():
     scheduler.register_to_config(prediction_type="v_prediction")
     with pytest.raises(ValueError, match="v_prediction"):
         DDIMUpdate(scheduler)
+
+
+def _model_and_observation():
+    from kstar_rl.modules import KStarConfig, KStarDiffuser
+    from kstar_rl.modules.example_batch import policy_batch
+
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu()).eval()
+    return model, policy_batch(batch=2, seed=4).get("observation")
+
+
+def test_the_stacked_step_chain_equals_the_prepared_one():
+    """`ddim_step` (what `KStarActor(compile=True)` compiles) run eagerly is the same chain."""
+    from kstar_rl.modules.diffusion import ddim_step
+
+    model, observation = _model_and_observation()
+    with torch.inference_mode():
+        features = model.condition(observation).features
+        timesteps = model.diffusion.timesteps("ddim", 6)
+        embeddings = model.denoiser.step(timesteps)
+        prepared = model.denoiser.prepare(features, embeddings)
+        shape = (2, model.config.chunk, model.codec.model_dim)
+        listed = model.diffusion.sample(
+            lambda x, k: model.denoiser.denoise(x, k, prepared), shape, "ddim", 6,
+            torch.Generator().manual_seed(1),
+        )  # fmt: skip
+        scales, betas = model.denoiser.prepare_stacked(features, embeddings)
+        stacked = model.diffusion.sample_stacked(
+            model.denoiser, scales, betas, shape, 6, ddim_step, torch.Generator().manual_seed(1)
+        )
+    torch.testing.assert_close(stacked, listed, rtol=0, atol=1e-6)
+
+
+@pytest.mark.slow
+def test_compiled_sampling_equals_eager_sampling():
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from kstar_rl.modules import KStarActor
+
+    model, observation = _model_and_observation()
+
+    def chunk(actor):
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            return actor(TensorDict({"observation": observation}, [2]))["action_chunk"]
+
+    eager = chunk(KStarActor(model, steps=5))
+    compiled = chunk(KStarActor(model, steps=5, compile=True))
+    torch.testing.assert_close(compiled, eager, rtol=1e-4, atol=1e-5)
