@@ -105,9 +105,7 @@ class KeyframeController:
         self._finger_index = np.array([self.finger_qpos[a] for a in robot.arm_names])
         self._finger_closed, self._finger_span = np.array(closed), np.array(opened) - closed
         self._finger_count = self._finger_index.shape[1]
-        self._gripper_tables = [
-            (self.finger_actuators[a], *robot.gripper_range(a)) for a in robot.arm_names
-        ]
+        self._finger_ctrl = [(self.finger_actuators[a], a) for a in robot.arm_names]
         # slices where the indices are contiguous: the per-step reads and writes are views
         self.qpos_rows = contiguous(self.qpos_index)
         self.qvel_rows = contiguous(self.qvel_index)
@@ -135,19 +133,9 @@ class KeyframeController:
             self.set_grippers(openings)
 
     def set_grippers(self, openings) -> None:
-        """Finger servo targets for opening fractions [2] in [0, 1] (`gripper_positions`)."""
-        if len(openings) != len(self._gripper_tables):
-            raise ValueError(
-                f"expected {len(self._gripper_tables)} gripper openings, got {openings!r}"
-            )
         ctrl = self.data.ctrl
-        for (actuators, closed, opened), opening in zip(
-            self._gripper_tables, openings, strict=True
-        ):
-            opening = float(opening)
-            if not 0.0 <= opening <= 1.0:
-                raise ValueError(f"gripper opening must be in [0, 1], got {opening!r}")
-            ctrl[actuators] = closed + opening * (opened - closed)
+        for (actuators, arm), opening in zip(self._finger_ctrl, openings, strict=True):
+            ctrl[actuators] = self.robot.gripper_positions(arm, float(opening))
 
     # -- execution -------------------------------------------------------------------------
     def execute_keyframe(

@@ -13,6 +13,7 @@ bookkeeping per call, half of a CPU denoising step (docs/performance.md).
 
 from __future__ import annotations
 
+import functools
 import weakref
 from collections.abc import Callable
 
@@ -56,8 +57,13 @@ class DDIMUpdate:
         )
 
     def table(self, device: torch.device | str = "cpu") -> torch.Tensor:
-        """``[S, 4]`` the coefficients, indexed by a step tensor in `ddim_step`."""
-        return torch.stack([torch.stack(c) for c in self.coefficients]).to(device)
+        """``[S, 4]`` the coefficients, indexed by a step tensor in `ddim_step` (built once
+        per device)."""
+        tables = self.__dict__.setdefault("_tables", {})
+        key = str(device)
+        if key not in tables:
+            tables[key] = torch.stack([torch.stack(c) for c in self.coefficients]).to(device)
+        return tables[key]
 
 
 def ddim_arithmetic(output, sample, coefficients, epsilon: bool, clip: float | None):
@@ -86,14 +92,12 @@ _COMPILED_STEPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def compiled_ddim_step(denoiser):
-    """`ddim_step` for ``denoiser`` under `torch.compile`, built once per denoiser (the module
-    closed over, not passed: guards on a module argument cost as much as the step saves)."""
+    """`ddim_step` bound to ``denoiser`` under `torch.compile`, built once per denoiser (the
+    module bound, not passed per call: guards on a module argument cost what the step saves)."""
     if denoiser not in _COMPILED_STEPS:
-
-        def step(_, x, k, scales, betas, table, epsilon, clip):
-            return ddim_step(denoiser, x, k, scales, betas, table, epsilon, clip)
-
-        _COMPILED_STEPS[denoiser] = torch.compile(step, dynamic=False)
+        _COMPILED_STEPS[denoiser] = torch.compile(
+            functools.partial(ddim_step, denoiser), dynamic=False
+        )
     return _COMPILED_STEPS[denoiser]
 
 
@@ -174,15 +178,17 @@ class ChunkDiffusion:
         return self._ddim_updates[steps]
 
     @torch.inference_mode()
-    def sample_stacked(self, denoiser, scales, betas, shape, steps, step=ddim_step, generator=None):
-        """The DDIM chain through ``step`` (`ddim_step` or its compiled copy) on the denoiser's
-        stacked modulation (`ChunkDenoiser.prepare_stacked`)."""
+    def sample_stacked(self, denoiser, scales, betas, shape, steps, step=None, generator=None):
+        """The DDIM chain on the denoiser's stacked modulation (`ChunkDenoiser.prepare_stacked`)
+        through ``step(x, k, scales, betas, table, epsilon, clip)``: `ddim_step` bound to
+        ``denoiser`` (default) or its compiled copy (`compiled_ddim_step`)."""
+        step = step or functools.partial(ddim_step, denoiser)
         update = self.ddim_update(steps)
         table = update.table(scales.device)
         x = randn_tensor(shape, generator=generator, device=scales.device)
         epsilon = update.prediction_type == "epsilon"
         for k in torch.arange(steps, device=scales.device).unsqueeze(1):  # [1] each
-            x = step(denoiser, x, k, scales, betas, table, epsilon, update.clip)
+            x = step(x, k, scales, betas, table, epsilon, update.clip)
         return x.clamp(-1, 1)
 
     def timesteps(self, kind: str, steps: int) -> torch.Tensor:

@@ -39,8 +39,6 @@ def _model_and_observation():
 
 def test_the_stacked_step_chain_equals_the_prepared_one():
     """`ddim_step` (what `KStarActor(compile=True)` compiles) run eagerly is the same chain."""
-    from kstar_rl.modules.diffusion import ddim_step
-
     model, observation = _model_and_observation()
     with torch.inference_mode():
         features = model.condition(observation).features
@@ -54,7 +52,7 @@ def test_the_stacked_step_chain_equals_the_prepared_one():
         )  # fmt: skip
         scales, betas = model.denoiser.prepare_stacked(features, embeddings)
         stacked = model.diffusion.sample_stacked(
-            model.denoiser, scales, betas, shape, 6, ddim_step, torch.Generator().manual_seed(1)
+            model.denoiser, scales, betas, shape, 6, generator=torch.Generator().manual_seed(1)
         )
     torch.testing.assert_close(stacked, listed, rtol=0, atol=1e-6)
 
