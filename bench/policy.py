@@ -11,7 +11,9 @@ their graph nodes from the joint angles themselves, as in an evaluation. TorchRL
 2 x 20 action numbers, its default 256-wide MLP) is the reference; its latency is its faster of
 one and ``--threads`` intra-op threads (KStarActor samples a batch of 1 on one thread).
 
-The low-dim policies are also timed with ``KStarActor(compile=True)`` at 10 steps.
+The low-dim policies are also timed with ``KStarActor(compile=True)`` at 10 steps, and their
+training steps' arithmetic is counted (`FlopCounterMode`): the KStar / DP-EE ratio of FLOPs is
+the floor of the training-time ratio for the same model at the same efficiency.
 
 Rows are timed round-robin (one call of each, repeated), so a slow spell of a shared machine
 hits every row alike, and the ratios the targets name are printed against them.
@@ -35,6 +37,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import torch
 from tensordict import TensorDict
+from torch.utils.flop_counter import FlopCounterMode
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import DiffusionActor
 from torchrl.objectives import DiffusionBCLoss
@@ -161,6 +164,26 @@ def graph_calls() -> dict:
     return {"graph sliding": sliding, "graph unseen": unseen}
 
 
+def flop_table(calls: dict, ms: dict) -> None:
+    """The arithmetic of one low-dim training step (forward and backward, counted by
+    `FlopCounterMode`) per policy, and its KStar / DP-EE ratio: the floor of the time ratio
+    for a step that runs both at the same efficiency."""
+    flops = {}
+    for name in (KSTAR, DP_EE):
+        with FlopCounterMode(display=False) as counter:
+            calls[(name, "train")]()
+        flops[name] = counter.get_total_flops()
+    print("\n| training step, B=64 | GFLOP | ms | GFLOP/s |\n|---|---|---|---|")
+    for name in (KSTAR, DP_EE):
+        giga, time_ms = flops[name] / 1e9, ms[(name, "train")]
+        print(f"| {name} | {giga:.3f} | {time_ms:.1f} | {giga / time_ms * 1e3:.1f} |")
+    floor, measured = flops[KSTAR] / flops[DP_EE], ms[(KSTAR, "train")] / ms[(DP_EE, "train")]
+    print(
+        f"\nKStar / DP-EE training step: {measured:.2f}x in time, {floor:.2f}x in arithmetic "
+        "(the floor at equal efficiency)"
+    )
+
+
 def low_dim_tables(repeats: int, threads: int, image: bool, compiled: bool) -> None:
     low_dim = KStarConfig.cpu()
     rows = [(KSTAR, low_dim, ()), (DP_EE, low_dim.dp_ee(), ())]
@@ -192,6 +215,7 @@ def low_dim_tables(repeats: int, threads: int, image: bool, compiled: bool) -> N
     for label, a, b, target in TARGETS:
         ratio = ms[a] / ms[b]
         print(f"| {label} | {ratio:.2f}x | <= {target}x | {'yes' if ratio <= target else 'no'} |")
+    flop_table(calls, ms)
     if compiled:
         ratio = ms[(KSTAR, "compiled")] / ms[("TorchRL", 10)]
         print(

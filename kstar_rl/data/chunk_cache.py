@@ -5,8 +5,10 @@ reading 64 scattered rows of a low-dimensional key row by row would decode the s
 times. `ChunkedReader` decodes each needed chunk once and keeps the most recently used ones
 within a byte budget: low-dimensional keys (a few 1 MiB chunks) end up resident, while image
 frames (one chunk each) are read on demand and evicted, so memory stays flat however large the
-store. A chunk that fails to decode (damaged on disk, checksum mismatch) raises a `StoreError`
-naming the store, the key, the chunk and its rows.
+store. Chunks of local Zarr v3 arrays are decoded synchronously by `SyncChunkDecoder` (Zarr's
+own codecs without its event loop); other stores keep Zarr's read path. A chunk that fails to
+decode (damaged on disk, checksum mismatch) raises a `StoreError` naming the store, the key,
+the chunk and its rows.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from collections import OrderedDict
 import numpy as np
 import zarr
 
+from kstar_rl.data.chunk_decoder import SyncChunkDecoder
 from kstar_rl.data.layout import DATA_GROUP, StoreError
 
 
@@ -29,6 +32,7 @@ class ChunkedReader:
         self.source = source  # the store, for error messages
         self._chunks: OrderedDict[tuple[str, int], np.ndarray] = OrderedDict()
         self._bytes = 0
+        self._decoders: dict[str, tuple[zarr.Array, SyncChunkDecoder | None]] = {}
 
     @property
     def cached_bytes(self) -> int:
@@ -37,6 +41,13 @@ class ChunkedReader:
     def clear(self) -> None:
         self._chunks.clear()
         self._bytes = 0
+        self._decoders.clear()
+
+    def _decoder(self, name: str, array: zarr.Array) -> SyncChunkDecoder | None:
+        known = self._decoders.get(name)
+        if known is None or known[0] is not array:
+            known = self._decoders[name] = (array, SyncChunkDecoder.of(array))
+        return known[1]
 
     def read(self, name: str, array: zarr.Array, rows: np.ndarray) -> np.ndarray:
         """``array[rows]`` for sorted, unique, in-range ``rows``."""
@@ -47,6 +58,9 @@ class ChunkedReader:
             # one frame per chunk (images) or chunks too big to keep: read just these rows
             if not len(rows):
                 return self._empty(array)
+            decoder = self._decoder(name, array)
+            if decoder is not None and step == 1:
+                return self._decoded(name, array, rows, lambda: decoder.rows_of(rows))
             return self._decoded(name, array, rows, lambda: array.get_orthogonal_selection((rows,)))
         out = np.empty((len(rows), *array.shape[1:]), dtype=array.dtype)
         chunk_ids = rows // step
@@ -63,7 +77,9 @@ class ChunkedReader:
             self._chunks.move_to_end(key)
             return block
         span = slice(chunk * step, min((chunk + 1) * step, array.shape[0]))
-        block = self._decoded(name, array, np.arange(span.start, span.stop), lambda: array[span])
+        decoder = self._decoder(name, array)
+        read = (lambda: decoder.chunk(chunk)) if decoder is not None else (lambda: array[span])
+        block = self._decoded(name, array, np.arange(span.start, span.stop), read)
         self._chunks[key] = block
         self._bytes += block.nbytes
         while self._bytes > self.max_bytes and len(self._chunks) > 1:
@@ -73,7 +89,19 @@ class ChunkedReader:
 
     def decode(self, name: str, array: zarr.Array, start: int, stop: int) -> np.ndarray:
         """Rows [start, stop), uncached (the storage's in-memory mode, store verification)."""
-        return self._decoded(name, array, np.arange(start, stop), lambda: array[start:stop])
+        decoder = self._decoder(name, array)
+        if decoder is None:
+            return self._decoded(name, array, np.arange(start, stop), lambda: array[start:stop])
+        step = decoder.step
+
+        def read() -> np.ndarray:
+            if stop <= start:
+                return self._empty(array)
+            first = start // step
+            rows = np.concatenate([decoder.chunk(c) for c in range(first, (stop - 1) // step + 1)])
+            return rows[start - first * step : stop - first * step]
+
+        return self._decoded(name, array, np.arange(start, stop), read)
 
     def _decoded(self, name: str, array: zarr.Array, rows: np.ndarray, read) -> np.ndarray:
         try:

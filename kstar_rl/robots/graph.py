@@ -83,6 +83,7 @@ class RobotGraph:
         self._workspace = torch.as_tensor(robot.workspace, dtype=torch.float32)
         lo, hi = self._workspace.double()
         self._to_unit = torch.stack([2 / (hi - lo), -2 * lo / (hi - lo) - 1]).float()
+        self._numpy_constants: dict[np.dtype, tuple[np.ndarray, ...]] = {}
 
     # -- structure -------------------------------------------------------------------------
     @property
@@ -149,8 +150,7 @@ class RobotGraph:
         or NumPy arrays (an env's few rows: a torch operation's fixed cost dominates there)."""
         p = joint_positions
         if isinstance(p, np.ndarray):
-            xp, (scale, offset), one_hot = np, self._to_unit.numpy(), self._arm_one_hot.numpy()
-            scale, offset, one_hot = (a.astype(p.dtype) for a in (scale, offset, one_hot))
+            xp, (scale, offset, one_hot) = np, self._constants_for(p.dtype)
         else:
             xp, (scale, offset), one_hot = torch, self._to_unit.to(p), self._arm_one_hot.to(p)
         normalised = p * scale + offset  # 2 (p - lo) / (hi - lo) - 1 as one multiply-add
@@ -160,6 +160,15 @@ class RobotGraph:
         distances = xp.where(squared > 0, xp.sqrt(squared.clip(min=1e-20)), 0.0)
         one_hot = xp.broadcast_to(one_hot, (*p.shape[:-1], 2))
         return xp.concatenate([normalised, distances, one_hot], -1)
+
+    def _constants_for(self, dtype: np.dtype) -> tuple[np.ndarray, ...]:
+        """The NumPy scale, offset and arm one-hot in ``dtype``, converted once per dtype."""
+        constants = self._numpy_constants.get(dtype)
+        if constants is None:
+            tensors = (*self._to_unit, self._arm_one_hot)
+            constants = tuple(t.numpy().astype(dtype) for t in tensors)
+            self._numpy_constants[dtype] = constants
+        return constants
 
     def features_from_joint_angles(
         self, joint_angles: torch.Tensor, kinematics: Kinematics

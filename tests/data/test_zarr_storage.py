@@ -108,6 +108,8 @@ def test_index_kinds(store_path):
 def test_metadata_attributes_and_statistics(store_path):
     rng = np.random.default_rng(2)
     episodes = [synthetic_episode(rng, 25) for _ in range(3)]
+    for episode in episodes:
+        episode["depth"] = {"front": rng.random((25, 8, 8)).astype(np.float32)}
     storage = _write(store_path, episodes)
     np.testing.assert_array_equal(storage.episode_ends, [25, 50, 75])
     np.testing.assert_array_equal(storage.episode_seeds, [0, 1, 2])
@@ -118,7 +120,8 @@ def test_metadata_attributes_and_statistics(store_path):
     joints = np.concatenate([e["joint_pos"] for e in episodes]).astype(np.float64)
     np.testing.assert_allclose(stats["joint_pos"]["min"], joints.min(0), rtol=1e-6)
     np.testing.assert_allclose(stats["joint_pos"]["std"], joints.std(0), rtol=1e-5)
-    assert "rgb/front" not in stats and "joint_vel_sign" not in stats
+    assert "rgb/front" not in stats and "depth/front" not in stats
+    assert "joint_vel_sign" not in stats
     reopened = ZarrStorage(store_path)
     assert reopened.attributes["robot"] == "panda"
     assert reopened.attributes["format_version"] == layout.FORMAT_VERSION
@@ -126,6 +129,7 @@ def test_metadata_attributes_and_statistics(store_path):
     # arrays: images one frame per chunk, low-dim keys in time blocks, Blosc zstd
     root = zarr.open_group(store_path, mode="r")
     assert root["data/rgb/front"].chunks[0] == 1
+    assert root["data/depth/front"].chunks[0] == 1  # a camera key, though float32
     assert root["data/joint_pos"].chunks[0] > 1000  # 4 float32 joints: 16384 rows
     assert root["data/joint_pos"].compressors[0].cname.value == "zstd"
 

@@ -1,0 +1,86 @@
+"""The synchronous chunk decoder reads what Zarr reads, and steps aside where it cannot."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import zarr
+from zarr.storage import MemoryStore
+
+from kstar_rl.data.chunk_cache import ChunkedReader
+from kstar_rl.data.chunk_decoder import SyncChunkDecoder
+from kstar_rl.data.encoding import compressors
+from kstar_rl.data.layout import StoreError
+
+
+def _array(root, name, data, rows_per_chunk):
+    array = root.create_array(
+        name,
+        shape=data.shape,
+        chunks=(rows_per_chunk, *data.shape[1:]),
+        dtype=data.dtype,
+        compressors=compressors(data.dtype, data.shape[1:]),
+    )
+    array[:] = data
+    return array
+
+
+@pytest.fixture
+def root(tmp_path):
+    return zarr.open_group(str(tmp_path / "store.zarr"), mode="w")
+
+
+def test_decoded_rows_equal_zarr_for_frames_and_time_blocks(root):
+    rng = np.random.default_rng(0)
+    frames = _array(root, "rgb", rng.integers(0, 255, (23, 6, 5, 3), dtype=np.uint8), 1)
+    depth = _array(root, "depth", rng.random((23, 6, 5)).astype(np.float32), 1)
+    joints = _array(root, "joints", rng.normal(size=(1000, 7)).astype(np.float32), 64)
+    for array in (frames, depth, joints):
+        decoder = SyncChunkDecoder.of(array)
+        assert decoder is not None
+        last = (array.shape[0] - 1) // decoder.step
+        np.testing.assert_array_equal(decoder.chunk(last), array[last * decoder.step :])
+        reader = ChunkedReader(1 << 20)
+        rows = np.array([0, 3, 4, 17, 22])
+        np.testing.assert_array_equal(reader.read("a", array, rows), array.oindex[rows])
+        np.testing.assert_array_equal(reader.decode("a", array, 2, 21), array[2:21])
+        np.testing.assert_array_equal(reader.decode("a", array, 5, 5), array[5:5])
+    with pytest.raises(IndexError, match="chunk 23 is outside an array of 23 rows"):
+        SyncChunkDecoder.of(frames).chunk(23)
+
+
+def test_the_decoder_follows_appends_and_reads_unwritten_chunks_as_the_fill_value(root):
+    array = root.create_array("x", shape=(4, 3), chunks=(2, 3), dtype=np.float32, fill_value=7.0)
+    array[:2] = 1.0  # rows 2-3: never written, no chunk file
+    decoder = SyncChunkDecoder.of(array)
+    np.testing.assert_array_equal(decoder.chunk(1), array[2:4])
+    array.append(np.full((3, 3), 2.0, dtype=np.float32))
+    np.testing.assert_array_equal(decoder.chunk(3), array[6:7])
+
+
+def test_a_damaged_chunk_is_a_store_error_naming_it(root):
+    array = _array(root, "rgb", np.zeros((4, 6, 5, 3), dtype=np.uint8) + 9, 1)
+    path = root.store.root / "rgb" / array.metadata.encode_chunk_key((2, 0, 0, 0))
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    reader = ChunkedReader(1 << 20, source="store.zarr")
+    np.testing.assert_array_equal(reader.read("rgb", array, np.array([0, 1])), array[:2])
+    with pytest.raises(StoreError, match=r"'data/rgb' chunk 2 \(rows \[2, 3\)\) cannot be decoded"):
+        reader.read("rgb", array, np.array([1, 2]))
+
+
+def test_zarrs_own_path_is_kept_where_the_decoder_does_not_apply(tmp_path):
+    memory = zarr.open_group(MemoryStore(), mode="w")
+    assert SyncChunkDecoder.of(memory.create_array("m", shape=(4, 3), dtype=np.float32)) is None
+    local = zarr.open_group(str(tmp_path / "s.zarr"), mode="w")
+    split = local.create_array("split", shape=(4, 6), chunks=(2, 3), dtype=np.float32)
+    assert SyncChunkDecoder.of(split) is None  # chunked across a frame
+    sharded = local.create_array(
+        "sharded", shape=(8, 3), chunks=(2, 3), shards=(4, 3), dtype=np.float32
+    )
+    assert SyncChunkDecoder.of(sharded) is None
+    sharded[:] = np.arange(24, dtype=np.float32).reshape(8, 3)
+    reader = ChunkedReader(1 << 20)
+    rows = np.array([1, 6])
+    np.testing.assert_array_equal(reader.read("s", sharded, rows), sharded.oindex[rows])
