@@ -17,7 +17,7 @@ Zarr's own path.
 
 from __future__ import annotations
 
-from pathlib import Path
+import os
 
 import numpy as np
 import zarr
@@ -38,7 +38,7 @@ class SyncChunkDecoder:
         self._array = array  # its length is read per chunk: the store grows by appends
         self.dtype = array.dtype
         self.fill_value = metadata.fill_value
-        self._folder = Path(array.store.root) / array.path
+        self._folder = os.path.join(array.store.root, array.path)
         self._key = metadata.encode_chunk_key
         self._coords_tail = (0,) * (len(array.shape) - 1)
         self._prototype = default_buffer_prototype()
@@ -81,7 +81,9 @@ class SyncChunkDecoder:
         if index < 0 or stop <= 0:
             raise IndexError(f"chunk {index} is outside an array of {rows} rows")
         try:
-            data = (self._folder / self._key((index, *self._coords_tail))).read_bytes()
+            path = os.path.join(self._folder, self._key((index, *self._coords_tail)))
+            with open(path, "rb") as file:
+                data = file.read()
         except FileNotFoundError:
             return np.full((stop, *self.chunk_shape[1:]), self.fill_value, dtype=self.dtype)
         decoded = self._prototype.buffer.from_bytes(data)
