@@ -1,14 +1,13 @@
 """Chunking and compression of the store's arrays, chosen by measurement (docs/data.md).
 
-Images (uint8, two or more dimensions per frame) and every key of a camera group (float depth
-maps, point clouds) are chunked one frame per chunk, so that a random frame is one small read
-(8-frame chunks are 2.9x smaller but 40% slower to read at random); everything else is
-chunked along time in blocks of about ``LOW_DIM_CHUNK_BYTES`` (4096-row chunks read 64 random
-rows cold in 1.9 ms, 256-row ones in 11 ms, 16384-row ones in 3.4 ms, at the same size). All
-arrays use Blosc zstd level 3 (15% smaller than lz4 at the same read speed); byte shuffle for
-numbers, none for images (bit shuffle makes renders 37% larger). Each chunk ends with a CRC-32C
-of its compressed bytes, so a damaged chunk fails to decode with a checksum error instead of
-being read as other numbers.
+Images (uint8, two or more dimensions per frame) are chunked one frame per chunk, so that a
+random frame is one small read (8-frame chunks are 2.9x smaller but 40% slower to read at
+random); everything else is chunked along time in blocks of about ``LOW_DIM_CHUNK_BYTES``
+(4096-row chunks read 64 random rows cold in 1.9 ms, 256-row ones in 11 ms, 16384-row ones in
+3.4 ms, at the same size). All arrays use Blosc zstd level 3 (15% smaller than lz4 at the same
+read speed); byte shuffle for numbers, none for images (bit shuffle makes renders 37% larger).
+Each chunk ends with a CRC-32C of its compressed bytes, so a damaged chunk fails to decode with
+a checksum error instead of being read as other numbers.
 """
 
 from __future__ import annotations
@@ -26,11 +25,9 @@ def is_image(dtype: np.dtype, frame_shape: tuple[int, ...]) -> bool:
     return np.dtype(dtype) == np.uint8 and len(frame_shape) >= 2
 
 
-def chunk_rows(dtype: np.dtype, frame_shape: tuple[int, ...], camera: bool = False) -> int:
-    """Frames per chunk along time. ``camera``: a key of a camera group (rgb, depth, points),
-    one frame per chunk whatever its dtype: training reads single anchor frames at random,
-    and a float depth map in 16-frame chunks decoded 16 frames for each one read."""
-    if camera or is_image(dtype, frame_shape):
+def chunk_rows(dtype: np.dtype, frame_shape: tuple[int, ...]) -> int:
+    """Frames per chunk along time."""
+    if is_image(dtype, frame_shape):
         return 1
     row_bytes = max(1, int(np.prod(frame_shape, dtype=np.int64)) * np.dtype(dtype).itemsize)
     return int(np.clip(LOW_DIM_CHUNK_BYTES // row_bytes, 1, MAX_LOW_DIM_CHUNK_ROWS))

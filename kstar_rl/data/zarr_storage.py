@@ -521,11 +521,10 @@ class ZarrStorage(Storage):
         self._arrays = {}
         for path, value in arrays.items():
             frame_shape = tuple(value.shape[1:])
-            camera = path.split("/", 1)[0] in IMAGE_MODALITIES
             created = self._data.create_array(
                 path,
                 shape=(0, *frame_shape),
-                chunks=(chunk_rows(value.dtype, frame_shape, camera), *frame_shape),
+                chunks=(chunk_rows(value.dtype, frame_shape), *frame_shape),
                 dtype=value.dtype,
                 compressors=compressors(value.dtype, frame_shape),
                 overwrite=True,  # a leftover whose parent group's metadata never landed

@@ -129,7 +129,9 @@ def test_metadata_attributes_and_statistics(store_path):
     # arrays: images one frame per chunk, low-dim keys in time blocks, Blosc zstd
     root = zarr.open_group(store_path, mode="r")
     assert root["data/rgb/front"].chunks[0] == 1
-    assert root["data/depth/front"].chunks[0] == 1  # a camera key, though float32
+    # float depth maps in time blocks: one-frame chunks were 5x larger on disk and no faster
+    # to sample lazily (docs/performance.md, "Lazy image reads")
+    assert root["data/depth/front"].chunks[0] > 1
     assert root["data/joint_pos"].chunks[0] > 1000  # 4 float32 joints: 16384 rows
     assert root["data/joint_pos"].compressors[0].cname.value == "zstd"
 
