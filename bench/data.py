@@ -1,6 +1,7 @@
 """Demonstration-store speed, size and memory (the tables of docs/data.md and performance.md).
 
     python bench/data.py [--episodes 20] [--batches 200] [--big-frames 20000]
+    python bench/data.py --store data/demos_image_cpu/lift_ball_100_image_cpu.zarr [--batches 60]
 
 1. Window sampling: keyframe windows (history 2, chunk 2, batch 64) from the same lift_ball
    demonstrations in ZarrStorage (cached and lazy) and in TorchRL's LazyMemmapStorage, side by
@@ -8,6 +9,9 @@
 2. Disk size of the store against the raw bytes, per key.
 3. Memory: peak RSS of a fresh process sampling lazily from a store of random images several
    times larger than the process's budget, against the cached mode's footprint.
+
+With ``--store``: an existing image store as the image_cpu training loop reads it, the time to
+open it cached and the loop's replay sampling, cached against lazy.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import argparse
 import logging
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -129,14 +134,51 @@ print(imported, opened, peak)
     return imported, opened, peak
 
 
+def store_table(path: str, batches: int) -> None:
+    """An existing store as the image_cpu training loop reads it: the time to open it cached
+    (everything decoded into memory) and its replay sampling, cached and lazy, median ms per
+    batch of the loop's own buffer (`build_run`), timed round-robin."""
+    from kstar_rl.training import TrainSettings
+    from kstar_rl.training.loop import build_run
+
+    start = time.perf_counter()
+    ZarrStorage(path, cache=True)
+    print(f"\n## {path}: opened cached in {time.perf_counter() - start:.1f} s")
+    with tempfile.TemporaryDirectory() as tmp:
+        buffers = {}
+        for cache in (True, False):
+            settings = TrainSettings(
+                store=path, out_dir=f"{tmp}/{cache}", preset="image_cpu", steps=10**6,
+                device="cpu", progress=False, cache=cache, validation_episodes=0,
+            )  # fmt: skip
+            buffers[cache] = build_run(settings).buffer
+        times: dict[bool, list[float]] = {True: [], False: []}
+        for round_ in range(batches + 5):
+            for cache, buffer in buffers.items():
+                start = time.perf_counter()
+                buffer.sample()
+                if round_ >= 5:  # after a warm-up
+                    times[cache].append((time.perf_counter() - start) * 1e3)
+    cached, lazy = (statistics.median(times[c]) for c in (True, False))
+    print("| image_cpu training sampling | ms / batch |\n|---|---|")
+    print(f"| cached | {cached:.2f} |\n| lazy | {lazy:.2f} |")
+    print(f"\nlazy / cached: {lazy / cached:.1f}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--batches", type=int, default=200)
     parser.add_argument("--big-frames", type=int, default=20000)
     parser.add_argument("--big-size", type=int, default=128)
+    parser.add_argument(
+        "--store", help="only time this existing store as image training reads it (open, sample)"
+    )
     args = parser.parse_args()
     print(f"torch {torch.__version__}, zarr {zarr.__version__}, {os.cpu_count()} CPUs\n")
+    if args.store:
+        store_table(args.store, args.batches)
+        return
 
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = Path(tmp_dir)
