@@ -112,9 +112,7 @@ class Kinematics:
         q = q.reshape(-1, n)
         if self.device.type == "cpu" and len(q) <= NUMPY_ROWS and not q.requires_grad:
             # an env step's or a keyframe's FK: NumPy through to the outputs
-            parts = self._split(
-                self.flat.numpy(q.numpy()), batch, lambda a, *axes: a.transpose(axes)
-            )
+            parts = self._split(self.flat.numpy(q.numpy()), batch, _numpy_permute)
             return FKResult(*(torch.from_numpy(np.ascontiguousarray(p)) for p in parts))
         if torch.is_autocast_enabled(self.device.type):
             # full precision under mixed-precision autocast: millimetres matter here
@@ -123,6 +121,12 @@ class Kinematics:
         else:  # entering the context costs more than a level of the chain at batch 1
             transforms = self.flat(q)
         return FKResult(*self._split(transforms, batch, lambda a, *axes: a.permute(axes)))
+
+    def joint_positions_numpy(self, joint_angles: np.ndarray) -> np.ndarray:
+        """``[..., n_joints]`` NumPy angles -> ``[..., n_joints, 3]`` world joint positions in
+        NumPy: the graph transform's per-step FK, without the TCP outputs or torch tensors."""
+        transforms = self.flat.numpy(joint_angles.reshape(-1, self.robot.n_joints))
+        return self._split(transforms, joint_angles.shape[:-1], _numpy_permute)[0]
 
     def _split(self, transforms, batch: tuple, permute) -> tuple:
         """``[joint frames + TCP frames, B, 4, 4]`` -> the `FKResult` fields, torch or NumPy."""
@@ -134,3 +138,8 @@ class Kinematics:
             tcp[..., :3, 3].reshape(*batch, 2, 3),
             tcp[..., :3, :3].reshape(*batch, 2, 3, 3),
         )
+
+
+def _numpy_permute(array: np.ndarray, *axes: int) -> np.ndarray:
+    """``torch.Tensor.permute``'s signature for NumPy arrays (`Kinematics._split`)."""
+    return array.transpose(axes)

@@ -79,8 +79,9 @@ class RobotGraphFeatures(Transform):
         )
 
         def features(angles: torch.Tensor):
-            positions = kinematics(angles).joint_positions
-            return self.graph.step_features(positions.numpy() if in_numpy else positions)
+            if in_numpy:
+                return self.graph.step_features(kinematics.joint_positions_numpy(angles.numpy()))
+            return self.graph.step_features(kinematics(angles).joint_positions)
 
         key = (torch.is_inference_mode_enabled(), in_numpy)
         carried = self._carried

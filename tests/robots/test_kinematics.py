@@ -76,6 +76,14 @@ def test_gradient_matches_finite_differences(robot):
     assert torch.autograd.gradcheck(scalar, (q,), eps=1e-6, atol=1e-5)
 
 
+def test_numpy_joint_positions_match_mujoco(robot):
+    q = random_configurations(robot, 6, seed=2)
+    positions = Kinematics(robot, torch.float64).joint_positions_numpy(q.reshape(2, 3, -1))
+    assert isinstance(positions, np.ndarray) and positions.shape == (2, 3, robot.n_joints, 3)
+    anchors, _, _ = mujoco_kinematics(robot, q)
+    assert np.abs(positions.reshape(6, -1, 3) - anchors).max() < 1e-5
+
+
 def test_rejects_wrong_joint_count(robot):
     with pytest.raises(ValueError, match=f"shape \\[..., {robot.n_joints}\\]"):
         Kinematics(robot)(torch.zeros(robot.n_joints + 1))

@@ -76,6 +76,10 @@ def test_graph_features_carry_the_history_with_one_fk_per_step():
             rows.append(angles.shape[-2])
             return counting(angles)
 
+        def joint_positions_numpy(self, angles):  # the NumPy path of a few rows
+            rows.append(angles.shape[-2])
+            return counting.joint_positions_numpy(angles)
+
     transform.kinematics = Counting()
     lo, hi = robot.joint_limits.T
     stream = torch.as_tensor(np.random.default_rng(0).uniform(lo, hi, (6, 14)), dtype=torch.float32)
