@@ -24,7 +24,7 @@ class SettingsError(ValueError):
 class Setting:
     """What one setting accepts.
 
-    kind: ``int``, ``float``, ``bool``, ``str`` or ``list`` (a list's items are checked
+    kind: ``int``, ``float``, ``bool``, ``str``, ``dict`` or ``list`` (a list's items are checked
     against ``item`` when given). minimum: the smallest number allowed. choices: the values
     allowed (for a list: its items'), or a function giving them when the check runs (a
     registry's names, after the recipe's ``imports`` registered theirs). nullable: ``null``
@@ -61,6 +61,8 @@ class Setting:
             return f"expected true or false, got {value!r}"
         if kind is str and not isinstance(value, str):
             return f"expected a string, got {value!r}"
+        if kind is dict and not isinstance(value, Mapping):
+            return f"expected a mapping of names to values, got {value!r}"
         if self.minimum is not None and isinstance(value, (int, float)) and value < self.minimum:
             return f"expected >= {self.minimum}, got {value!r}"
         choices = self.choices() if callable(self.choices) else self.choices

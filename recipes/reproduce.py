@@ -39,7 +39,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
@@ -109,6 +109,7 @@ SETTINGS = {
     "progress": FLAG,
     "data_dir": Setting(str),
     "out_dir": Setting(str),
+    "model": Setting(dict),
 }
 
 
@@ -146,6 +147,23 @@ def split_demos(cfg: DictConfig, overrides: dict) -> tuple[int, dict]:
     return int(overrides.pop("demos", cfg.demos)), overrides
 
 
+def plain(value):
+    """A setting as plain Python (Hydra's dicts and lists converted), for JSON and comparison."""
+    if isinstance(value, DictConfig | ListConfig):
+        return OmegaConf.to_container(value, resolve=True)
+    return value
+
+
+def merged_model(cfg: DictConfig, overrides: dict) -> dict:
+    """The run's ``model`` overrides (every cell's) under the variant's own; ``vision`` fields
+    merge field by field."""
+    model = plain(cfg.get("model")) or {}
+    merged = {**model, **overrides}
+    if isinstance(model.get("vision"), dict) and isinstance(overrides.get("vision"), dict):
+        merged["vision"] = {**model["vision"], **overrides["vision"]}
+    return merged
+
+
 def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tuple:
     """What decides a cell's training and evaluation: overrides equal to the preset's values
     drop out, so that history 2 and the components' "full" are the main KStar run."""
@@ -157,17 +175,24 @@ def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tupl
 
 # run settings outside a cell's identity that change its training; a finished cell trained with
 # other values is refused rather than reused (defaults: cells recorded before the key existed)
-TRAINING_KEYS = {"steps": None, "batch_size": None, "anchor_last": False, "preset": "cpu"}
+TRAINING_KEYS = {
+    "steps": None,
+    "batch_size": None,
+    "anchor_last": False,
+    "preset": "cpu",
+    "model": {},
+}
 
 
 def check_trained_alike(cfg: DictConfig, result: dict, result_file: Path) -> None:
     """Refuse to reuse a finished cell that this run would have trained differently."""
     for key, default in TRAINING_KEYS.items():
         recorded = result.get(key, default)
-        if recorded is not None and recorded != cfg[key]:
+        wanted = plain(cfg.get(key, default))
+        if recorded is not None and recorded != wanted:
             raise ValueError(
                 f"{result_file} was trained with {key}={recorded}, but this run asks for "
-                f"{key}={cfg[key]}; use a fresh out_dir (or the same {key}) to keep cells apart"
+                f"{key}={wanted}; use a fresh out_dir (or the same {key}) to keep cells apart"
             )
 
 
@@ -209,7 +234,7 @@ def run_cell(
         eval_episodes=cfg.eval_episodes,
         eval_videos=cfg.eval_videos,
         anchor_last=cfg.anchor_last,
-        model=overrides,
+        model=merged_model(cfg, overrides),
     )
     trained = train(settings)
     result = {
@@ -218,7 +243,7 @@ def run_cell(
         "variant": variant,
         "seed": seed,
         "demos": demos,
-        **{key: cfg[key] for key in TRAINING_KEYS},
+        **{key: plain(cfg.get(key, default)) for key, default in TRAINING_KEYS.items()},
         "evaluations": trained["evaluations"],
     }
     (folder / "result.json").write_text(json.dumps(result, indent=1))

@@ -24,6 +24,7 @@ from kstar_rl.observation import PolicyObservation
 
 PAPER_CAMERAS = CAMERAS  # the paper's six views, as the scene names them
 OBSERVATION_MODES = ("low_dim", "image")
+VISION_ENCODERS = ("vit", "keypoints")
 # the registries themselves (live: `register_graph_convolution` adds to CONVOLUTIONS)
 GRAPH_ENCODERS = CONVOLUTIONS.keys()
 SAMPLERS = SCHEDULERS.keys()
@@ -66,6 +67,23 @@ class VisionConfig:
     # random shift (pad by this many pixels, crop back at a random offset) while training,
     # the augmentation of image diffusion policies; 0: none
     shift: int = 0
+    # "vit" (the paper's: mean of the ViT's tokens) or "keypoints" (a CNN whose feature maps
+    # become image positions by a spatial softmax, kstar_rl/modules/keypoints.py); the ViT's
+    # fields above (patch_size, layers, heads, mlp, dropout) do not apply to "keypoints"
+    encoder: str = "vit"
+    keypoints: int = 32  # spatial-softmax points per camera
+    keypoint_channels: int = 32  # width of the keypoint CNN's convolutions
+
+    def __post_init__(self):
+        if self.encoder not in VISION_ENCODERS:
+            raise ValueError(
+                f"vision.encoder must be one of {list(VISION_ENCODERS)}, got {self.encoder!r}"
+            )
+        if self.keypoints < 1 or self.keypoint_channels < 1:
+            raise ValueError(
+                f"vision.keypoints and vision.keypoint_channels must be >= 1, got "
+                f"{self.keypoints}, {self.keypoint_channels}"
+            )
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ from kstar_rl.modules.graph_encoder import GraphEncoder
 from kstar_rl.modules.kinematic_head import KinematicHead
 from kstar_rl.modules.state import StateEncoder
 from kstar_rl.modules.text import TextEncoder
-from kstar_rl.modules.vision import VisionEncoder
+from kstar_rl.modules.vision import vision_encoder
 from kstar_rl.robots import make_robot
 from kstar_rl.transforms import MinMaxNormalize, RobotGraphFeatures
 
@@ -188,7 +188,7 @@ class KStarDiffuser(nn.Module):
         observation_dim = self.state_encoder.out_dim
         self.vision = None
         if c.observation_mode == "image":
-            self.vision = VisionEncoder(c.vision, torch.as_tensor(self.robot.workspace))
+            self.vision = vision_encoder(c.vision, torch.as_tensor(self.robot.workspace))
             observation_dim += self.vision.out_dim
         return observation_dim
 

@@ -1,11 +1,15 @@
-"""Vision encoder: a ViT trained from scratch over multi-view RGB-D (Table B, method §2).
+"""Vision encoders over multi-view RGB-D: the paper's ViT (Table B, method §2) and the input
+every encoder shares.
 
-Each camera's image is split into ``patch x patch`` patches; a patch's channels are RGB (3),
-optionally depth (1) and the world-frame point coordinates (3), so geometry enters as input
-channels. Tokens of all views share one transformer, with learned position and view
-embeddings; the output is the mean token (the visual feature H_V). In training mode each view
-is shifted by up to ``config.shift`` pixels (edge-padded, cropped back at a random offset), the
-random-shift augmentation of image diffusion policies (DrQ, Diffusion Policy's crops).
+A view's channels are RGB (3), optionally depth (1) and the world-frame point coordinates (3),
+so geometry enters as input channels (`kstar_rl.modules.vision_input`). In training mode each
+view is shifted by up to ``config.shift`` pixels (edge-padded, cropped back at a random offset),
+the random-shift augmentation of image diffusion policies (DrQ, Diffusion Policy's crops).
+
+The ViT splits each view into ``patch x patch`` patches; tokens of all views share one
+transformer, with learned position and view embeddings; the output is the mean token (the
+visual feature H_V). ``config.encoder = "keypoints"`` selects the spatial-softmax CNN of
+`kstar_rl.modules.keypoints` instead (`vision_encoder`).
 """
 
 from __future__ import annotations
@@ -14,23 +18,17 @@ import torch
 from torch import nn
 
 from kstar_rl.modules.config import VisionConfig
+from kstar_rl.modules.keypoints import KeypointEncoder
 from kstar_rl.modules.layers import activation
+from kstar_rl.modules.vision_input import input_channels, random_shift, stack_views
 
-RGB_SCALE = 255.0
 
-
-def random_shift(images: torch.Tensor, pad: int) -> torch.Tensor:
-    """``[N, C, H, W]`` images, each moved by its own integer offset in ``[-pad, pad]`` pixels
-    along both axes (edges repeated): same content, jittered framing."""
-    n, _, h, w = images.shape
-    padded = nn.functional.pad(images, (pad, pad, pad, pad), mode="replicate")
-    device = images.device
-    dy, dx = torch.randint(0, 2 * pad + 1, (2, n, 1), device=device)
-    rows = torch.arange(h, device=device) + dy  # [N, H]
-    cols = torch.arange(w, device=device) + dx  # [N, W]
-    index = torch.arange(n, device=device)[:, None, None]
-    shifted = padded.permute(0, 2, 3, 1)[index, rows[:, :, None], cols[:, None, :]]
-    return shifted.permute(0, 3, 1, 2)
+def vision_encoder(config: VisionConfig, workspace: torch.Tensor) -> nn.Module:
+    """The encoder ``config.encoder`` names; each has ``out_dim`` and is called with the
+    cameras' rgb, depth and points dicts."""
+    if config.encoder == "keypoints":
+        return KeypointEncoder(config, workspace)
+    return VisionEncoder(config, workspace)
 
 
 class VisionEncoder(nn.Module):
@@ -40,7 +38,7 @@ class VisionEncoder(nn.Module):
         if c.image_size % c.patch_size:
             raise ValueError(f"image_size {c.image_size} is not a multiple of patch {c.patch_size}")
         self.config = c
-        self.channels = 3 + int(c.use_depth) + 3 * int(c.use_points)
+        self.channels = input_channels(c)
         patches = (c.image_size // c.patch_size) ** 2
         self.patchify = nn.Conv2d(self.channels, c.hidden, c.patch_size, stride=c.patch_size)
         self.position = nn.Parameter(torch.zeros(1, 1, patches, c.hidden))
@@ -65,26 +63,7 @@ class VisionEncoder(nn.Module):
         """Per camera: rgb ``[B, H, W, 3]`` uint8, depth ``[B, H, W]`` (m), points
         ``[B, H, W, 3]`` (world frame)."""
         c = self.config
-        views = []
-        for name in c.cameras:
-            image = rgb[name]
-            if image.shape[-3:] != (c.image_size, c.image_size, 3):
-                raise ValueError(
-                    f"rgb {name!r} must be [..., {c.image_size}, {c.image_size}, 3], "
-                    f"got {tuple(image.shape)}"
-                )
-            parts = [image.float() / RGB_SCALE * 2 - 1]
-            if c.use_depth:
-                if depth is None or name not in depth:
-                    raise KeyError(f"use_depth is on but no depth image of {name!r} was given")
-                parts.append(depth[name].float().unsqueeze(-1))
-            if c.use_points:
-                if points is None or name not in points:
-                    raise KeyError(f"use_points is on but no point image of {name!r} was given")
-                low, high = self.workspace
-                parts.append(2 * (points[name].float() - low) / (high - low) - 1)
-            views.append(torch.cat(parts, -1).permute(0, 3, 1, 2))
-        x = torch.stack(views, 1)  # [B, V, C, H, W]
+        x = stack_views(c, self.workspace, rgb, depth, points)  # [B, V, C, H, W]
         b, v = x.shape[:2]
         x = x.flatten(0, 1)
         if self.training and c.shift:

@@ -204,7 +204,7 @@ def test_the_diffusion_loss_regresses_what_the_prediction_type_names(prediction_
 def test_random_shift_jitters_training_views_only():
     """Each training view moves by at most ``shift`` pixels (its content kept, edges repeated);
     in eval mode the encoder sees the frames as rendered."""
-    from kstar_rl.modules.vision import random_shift
+    from kstar_rl.modules.vision_input import random_shift
 
     torch.manual_seed(0)
     image = torch.zeros(64, 1, 12, 12)

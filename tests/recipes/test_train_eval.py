@@ -310,6 +310,15 @@ def test_reproduce_at_tiny_scale(reproduced):
     longer = reproduce_config([*overrides, "steps=5"])
     with pytest.raises(ValueError, match="was trained with steps=4, but this run asks for steps=5"):
         recipe.run_cell(longer, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+    # a run-wide model override reaches every cell and is part of what a reused cell matches
+    keypoints = reproduce_config([*overrides, "model.vision.encoder=keypoints"])
+    assert recipe.merged_model(keypoints, {"use_graph": False}) == {
+        "vision": {"encoder": "keypoints"},
+        "use_graph": False,
+    }
+    assert results[0]["model"] == {}
+    with pytest.raises(ValueError, match=r"was trained with model=\{\}, but this run asks"):
+        recipe.run_cell(keypoints, "main", variant, task, cell_overrides, 0, tmp_path / "out")
 
 
 @pytest.mark.slow
