@@ -64,6 +64,10 @@ class VisionConfig:
     activation: str = "leaky_relu"
     use_depth: bool = True
     use_points: bool = True  # world-frame xyz as three more input channels
+    # depth beyond this many metres enters as this value; None: raw metres. The renderer
+    # gives empty background its far plane (83 m in gym-aloha's views, 111 m in the Panda
+    # scene's front view), which otherwise dwarfs every other input channel
+    max_depth: float | None = None
     # random shift (pad by this many pixels, crop back at a random offset) while training,
     # the augmentation of image diffusion policies; 0: none
     shift: int = 0
@@ -79,6 +83,8 @@ class VisionConfig:
             raise ValueError(
                 f"vision.encoder must be one of {list(VISION_ENCODERS)}, got {self.encoder!r}"
             )
+        if self.max_depth is not None and not self.max_depth > 0:
+            raise ValueError(f"vision.max_depth must be > 0 metres or None, got {self.max_depth}")
         if self.keypoints < 1 or self.keypoint_channels < 1:
             raise ValueError(
                 f"vision.keypoints and vision.keypoint_channels must be >= 1, got "

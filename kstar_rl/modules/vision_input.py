@@ -33,8 +33,9 @@ def stack_views(
     points: dict | None = None,
 ) -> torch.Tensor:
     """``[B, V, C, H, W]`` network input of the configured cameras: RGB in [-1, 1], depth in
-    metres, points scaled to [-1, 1] over the robot's workspace. Per camera: rgb
-    ``[B, H, W, 3]`` uint8, depth ``[B, H, W]`` (m), points ``[B, H, W, 3]`` (world frame)."""
+    metres (clipped at ``max_depth`` when set), points scaled to [-1, 1] over the robot's
+    workspace. Per camera: rgb ``[B, H, W, 3]`` uint8, depth ``[B, H, W]`` (m), points
+    ``[B, H, W, 3]`` (world frame)."""
     c = config
     views = []
     for name in c.cameras:
@@ -48,7 +49,10 @@ def stack_views(
         if c.use_depth:
             if depth is None or name not in depth:
                 raise KeyError(f"use_depth is on but no depth image of {name!r} was given")
-            parts.append(depth[name].float().unsqueeze(-1))
+            metres = depth[name].float()
+            if c.max_depth is not None:
+                metres = metres.clamp(max=c.max_depth)
+            parts.append(metres.unsqueeze(-1))
         if c.use_points:
             if points is None or name not in points:
                 raise KeyError(f"use_points is on but no point image of {name!r} was given")
