@@ -26,6 +26,7 @@ CHECKPOINT_FORMAT = 1
 def config_to_dict(config: KStarConfig) -> dict:
     out = dataclasses.asdict(config)
     out["vision"]["cameras"] = list(out["vision"]["cameras"])
+    out["vision"]["zoom"] = dict(out["vision"]["zoom"])
     return out
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from kstar_rl.envs.cameras import CameraConfig
+from kstar_rl.envs.cameras import CameraConfig, zoom_pairs
 from kstar_rl.keys import (
     DEPTH,
     IMAGE_MODALITIES,
@@ -48,6 +48,7 @@ class PolicyObservation:
         cameras: camera names rendered for the vision encoder (empty: no images).
         image_size: square image size in pixels.
         rgb, depth, points: the image modalities read.
+        zoom: ``(camera, factor)`` pairs: those cameras' centre crops (`CameraConfig.zoom`).
         instruction: whether the task instruction's feature is read (language on).
     """
 
@@ -58,9 +59,11 @@ class PolicyObservation:
     rgb: bool = True
     depth: bool = False
     points: bool = False
+    zoom: tuple[tuple[str, float], ...] = ()
     instruction: bool = False
 
     def __post_init__(self):
+        object.__setattr__(self, "zoom", zoom_pairs(self.zoom))
         unknown = [k for k in self.state if k not in LOW_DIM_KEYS]
         if unknown:
             raise ValueError(f"unknown state key(s) {unknown}; expected a subset of {LOW_DIM_KEYS}")
@@ -98,7 +101,13 @@ class PolicyObservation:
         if not self.cameras:
             return CameraConfig()
         return CameraConfig(
-            self.cameras, self.image_size, self.image_size, self.rgb, self.depth, self.points
+            self.cameras,
+            self.image_size,
+            self.image_size,
+            self.rgb,
+            self.depth,
+            self.points,
+            self.zoom,
         )
 
     def image_frame_shape(self, modality: str) -> tuple[int, ...]:
@@ -135,6 +144,12 @@ class PolicyObservation:
                     f"the policy observes ('observation', {modality!r}, {camera!r}) at "
                     f"{list(expected)}; {name} holds it at {list(found)}"
                 )
+        recorded_zoom = zoom_pairs(storage.attributes.get("camera_zoom") or {})
+        if self.cameras and recorded_zoom != self.zoom:
+            raise ObservationMismatchError(
+                f"the policy observes its cameras with zoom {dict(self.zoom) or 'none'}; {name} "
+                f"was recorded with zoom {dict(recorded_zoom) or 'none'}"
+            )
         if self.instruction and not storage.attributes.get("instruction"):
             raise ObservationMismatchError(
                 f"language is on but {name} has no 'instruction' attribute"

@@ -15,6 +15,7 @@ printed and kept in the store.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -43,6 +44,7 @@ SETTINGS = {
     "image_size": Setting(int, minimum=8),
     "depth": FLAG,
     "points": FLAG,
+    "zoom": Setting(dict),
     "progress": FLAG,
     "keep_arm_contact": FLAG,
     "backend": Setting(str, choices=("local", "ray")),
@@ -78,6 +80,8 @@ def main(cfg: DictConfig) -> None:
                 points=bool(cfg.points),
                 **common,
             )
+        if cfg.zoom:  # those cameras' centre crops, with a preset or without
+            config = dataclasses.replace(config, zoom=OmegaConf.to_container(cfg.zoom))
         store = (
             f"{str(cfg.out).rstrip('/')}/{task}.zarr" if remote else Path(cfg.out) / f"{task}.zarr"
         )

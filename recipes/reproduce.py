@@ -46,6 +46,7 @@ from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.evaluation import evaluate, mean_gap_interval
 from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, Setting, check_settings
 from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
+from kstar_rl.training.settings import preset_config
 
 # docs/method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
 # the ablations, per task for the main table)
@@ -286,12 +287,14 @@ def reused_result(
 
 
 def demonstrations(cfg: DictConfig, task: str, demos: int) -> Path:
-    """The cell's store, collected (or completed) with what the preset's policies observe;
-    cells of one task and preset share it."""
+    """The cell's store, collected (or completed) with what the preset's policies observe
+    (with the run's ``model`` overrides: a zoomed camera gets a store of its own, named after
+    the zoom); cells of one task and preset share it."""
+    observation = preset_config(cfg.preset, plain(cfg.get("model"))).observation
     suffix = "" if cfg.preset == "cpu" else f"_{cfg.preset}"
+    suffix += "".join(f"_zoom-{camera}{factor:g}" for camera, factor in observation.zoom)
     store = Path(cfg.data_dir) / f"{task}_{demos}{suffix}.zarr"
     store.parent.mkdir(parents=True, exist_ok=True)
-    observation = PRESETS[cfg.preset].model().observation
     collect(str(store), CollectionConfig.for_policy(task, demos, observation, workers=cfg.workers))
     return store
 

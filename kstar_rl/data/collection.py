@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 
 from kstar_rl.data.episodes import episode_frames
 from kstar_rl.data.zarr_storage import ZarrStorage
+from kstar_rl.envs.cameras import CameraConfig, zoom_pairs
 from kstar_rl.envs.controller import ControllerConfig
 from kstar_rl.envs.experts import make_expert, rollout
 from kstar_rl.envs.registration import make_task_env
@@ -38,6 +39,7 @@ class CollectionConfig:
     image_size: int = 128
     depth: bool = False
     points: bool = False  # world-frame point images (the vision encoder's point channels)
+    zoom: tuple[tuple[str, float], ...] = ()  # cameras' centre crops (`CameraConfig.zoom`)
     # an expert episode whose arms touched each other is not a demonstration to imitate: it is
     # refused like a failure (its seed and keyframe recorded); True keeps such episodes
     keep_arm_contact: bool = False
@@ -45,6 +47,9 @@ class CollectionConfig:
     # ``address`` (Ray's multiprocessing Pool; this process still writes the store)
     backend: str = "local"
     address: str | None = None
+
+    def __post_init__(self):
+        object.__setattr__(self, "zoom", zoom_pairs(self.zoom))
 
     @classmethod
     def for_policy(cls, task: str, episodes: int, observation: PolicyObservation, **kw):
@@ -57,7 +62,20 @@ class CollectionConfig:
             image_size=observation.image_size or cls.image_size,
             depth=observation.depth,
             points=observation.points,
+            zoom=observation.zoom,
             **kw,
+        )
+
+    @property
+    def camera_config(self) -> CameraConfig:
+        return CameraConfig(
+            self.cameras,
+            self.image_size,
+            self.image_size,
+            True,
+            self.depth,
+            self.points,
+            self.zoom,
         )
 
 
@@ -77,12 +95,7 @@ def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]
     try:
         if _WORKER_ENV.get("config") != config:
             env = make_task_env(
-                config.task,
-                cameras=config.cameras,
-                image_size=config.image_size,
-                depth=config.depth,
-                points=config.points,
-                record=True,
+                config.task, cameras=config.camera_config, image_size=config.image_size, record=True
             )
             _WORKER_ENV.update(config=config, env=env, expert=make_expert(env))
         episode = rollout(_WORKER_ENV["env"], _WORKER_ENV["expert"], seed)
@@ -97,15 +110,18 @@ def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]
         return seed, None, f"{type(error).__name__}: {error}"
 
 
-def store_attributes(task: str) -> dict:
-    """The dataset attributes of a new store for ``task``."""
+def store_attributes(task: str, zoom: tuple[tuple[str, float], ...] = ()) -> dict:
+    """The dataset attributes of a new store for ``task`` (with its cameras' zoom, if any)."""
     spec = make_task(task)
-    return {
+    attributes = {
         "robot": spec.robot,
         "task": task,
         "instruction": spec.instruction,
         "control_rate": round(1.0 / ControllerConfig().control_dt),
     }
+    if zoom:
+        attributes["camera_zoom"] = dict(zoom)
+    return attributes
 
 
 def collect(
@@ -124,10 +140,16 @@ def collect(
     if config.backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {config.backend!r}")
     started = time.perf_counter()
-    storage = ZarrStorage(store, mode="a", attributes=store_attributes(config.task))
+    storage = ZarrStorage(store, mode="a", attributes=store_attributes(config.task, config.zoom))
     if storage.attributes["task"] != config.task:
         raise ValueError(
             f"{store!r} holds {storage.attributes['task']!r} demonstrations, not {config.task!r}"
+        )
+    recorded_zoom = zoom_pairs(storage.attributes.get("camera_zoom") or {})
+    if recorded_zoom != config.zoom:
+        raise ValueError(
+            f"{store!r} was recorded with camera zoom {dict(recorded_zoom) or 'none'}, this "
+            f"collection asks for {dict(config.zoom) or 'none'}"
         )
     history = dict(storage.attributes.get("collection", {}))
     known_failures = {int(s): r for s, r in history.get("failed_seeds", {}).items()}

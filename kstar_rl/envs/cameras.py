@@ -2,6 +2,11 @@
 
 One `mujoco.Renderer` serves every camera; nothing is created or rendered when no camera is
 asked for. Depth is metric (m along the camera axis); points are in the world frame.
+
+A camera can be zoomed (`CameraConfig.zoom`): it renders with its field of view narrowed so
+that the image is the centre crop, 1/zoom of the width and height, of the camera's own image
+at zoom times the resolution (a pinhole camera's crop, rendered directly at the final size; the
+model's field of view is restored after each render, and the physics never reads it).
 """
 
 from __future__ import annotations
@@ -16,6 +21,23 @@ from kstar_rl.envs.scene import CAMERAS
 from kstar_rl.keys import DEPTH, IMAGE_MODALITIES, POINTS, RGB
 
 
+def zoom_pairs(zoom) -> tuple[tuple[str, float], ...]:
+    """``{camera: factor}`` or ``[(camera, factor), ...]`` as sorted pairs; factors >= 1."""
+    items = zoom.items() if isinstance(zoom, Mapping) else zoom
+    pairs = tuple(sorted((str(name), float(factor)) for name, factor in items))
+    bad = [(name, factor) for name, factor in pairs if not factor >= 1.0]
+    if bad:
+        raise ValueError(f"zoom factors must be >= 1 (1: the whole field), got {bad}")
+    if len({name for name, _ in pairs}) != len(pairs):
+        raise ValueError(f"zoom names a camera twice: {pairs}")
+    return pairs
+
+
+def zoomed_fovy(fovy: float, zoom: float) -> float:
+    """The vertical field of view (degrees) whose image is the centre 1/zoom of ``fovy``'s."""
+    return float(np.rad2deg(2 * np.arctan(np.tan(np.deg2rad(fovy) / 2) / zoom)))
+
+
 @dataclass(frozen=True)
 class CameraConfig:
     """Which cameras and what of them to render.
@@ -24,6 +46,8 @@ class CameraConfig:
         names: any subset of the six scene cameras.
         height, width: image size in pixels.
         rgb, depth, points: which modalities to return (points need depth).
+        zoom: ``(camera, factor)`` pairs, factor >= 1: that camera's centre crop of 1/factor
+            of its field (a dict is accepted and stored as sorted pairs).
     """
 
     names: tuple[str, ...] = ()
@@ -32,8 +56,13 @@ class CameraConfig:
     rgb: bool = True
     depth: bool = False
     points: bool = False
+    zoom: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self):
+        object.__setattr__(self, "zoom", zoom_pairs(self.zoom))
+        unzoomable = [name for name, _ in self.zoom if name not in self.names]
+        if unzoomable:
+            raise ValueError(f"zoom names camera(s) {unzoomable} not among {self.names}")
         unknown = [n for n in self.names if n not in CAMERAS]
         if unknown:
             raise ValueError(f"unknown camera(s) {unknown}; expected a subset of {CAMERAS}")
@@ -65,6 +94,11 @@ class CameraRig:
         self._renderer = None
         aliases = model_cameras or {}
         self._ids = {name: model.camera(aliases.get(name, name)).id for name in config.names}
+        zoom = dict(config.zoom)  # the field of view each camera renders with
+        self._fovy = {
+            name: zoomed_fovy(float(model.cam_fovy[self._ids[name]]), zoom.get(name, 1.0))
+            for name in config.names
+        }
         if config.names:
             self._renderer = mujoco.Renderer(model, height=config.height, width=config.width)
             self._rays = {name: self._camera_rays(name) for name in config.names}
@@ -72,7 +106,7 @@ class CameraRig:
     def _camera_rays(self, name: str) -> np.ndarray:
         """Per pixel, the camera-frame direction scaled so that its -z component is 1."""
         h, w = self.config.height, self.config.width
-        fovy = np.deg2rad(self.model.cam_fovy[self._ids[name]])
+        fovy = np.deg2rad(self._fovy[name])
         focal = (h / 2) / np.tan(fovy / 2)
         u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
         x = (u - w / 2) / focal
@@ -87,7 +121,13 @@ class CameraRig:
         out: dict[str, dict[str, np.ndarray]] = {m: {} for m in self.config.modalities}
         renderer = self._renderer
         for name in self.config.names:
-            renderer.update_scene(data, camera=self._ids[name])
+            cam = self._ids[name]
+            own = float(self.model.cam_fovy[cam])
+            self.model.cam_fovy[cam] = self._fovy[name]
+            try:
+                renderer.update_scene(data, camera=cam)
+            finally:
+                self.model.cam_fovy[cam] = own
             if self.config.rgb:
                 out[RGB][name] = renderer.render().copy()
             if self.config.depth or self.config.points:
@@ -97,7 +137,6 @@ class CameraRig:
                 if self.config.depth:
                     out[DEPTH][name] = depth
                 if self.config.points:
-                    cam = self._ids[name]
                     rotation = data.cam_xmat[cam].reshape(3, 3)
                     local = self._rays[name] * depth[..., None]
                     out[POINTS][name] = (local @ rotation.T + data.cam_xpos[cam]).astype(np.float32)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from kstar_rl.envs.cameras import zoom_pairs
 from kstar_rl.envs.scene import CAMERAS
 from kstar_rl.keys import GRIPPER, JOINT_POS, OBJECT_STATE, TCP_POSE
 from kstar_rl.modules.diffusion import SCHEDULERS
@@ -68,6 +69,9 @@ class VisionConfig:
     # gives empty background its far plane (83 m in gym-aloha's views, 111 m in the Panda
     # scene's front view), which otherwise dwarfs every other input channel
     max_depth: float | None = None
+    # {camera: factor}: that camera's centre crop of 1/factor of its field, rendered at
+    # image_size (kstar_rl/envs/cameras.py); stored as sorted (camera, factor) pairs
+    zoom: tuple[tuple[str, float], ...] = ()
     # random shift (pad by this many pixels, crop back at a random offset) while training,
     # the augmentation of image diffusion policies; 0: none
     shift: int = 0
@@ -79,6 +83,7 @@ class VisionConfig:
     keypoint_channels: int = 32  # width of the keypoint CNN's convolutions
 
     def __post_init__(self):
+        object.__setattr__(self, "zoom", zoom_pairs(self.zoom))
         if self.encoder not in VISION_ENCODERS:
             raise ValueError(
                 f"vision.encoder must be one of {list(VISION_ENCODERS)}, got {self.encoder!r}"
@@ -247,5 +252,6 @@ class KStarConfig:
             rgb=True,
             depth=image and v.use_depth,
             points=image and v.use_points,
+            zoom=v.zoom if image else (),
             instruction=self.use_language,
         )

@@ -159,11 +159,17 @@ class TrainSettings:
     def model_config(self, robot: str, n_objects: int) -> KStarConfig:
         """The preset's policy with ``model`` overrides; the robot and object count come from
         the training stores."""
-        model = dict(self.model)
-        if isinstance(model.get("vision"), dict):  # overrides of the preset's vision fields
-            vision = {**vars(PRESETS[self.preset].model().vision), **model["vision"]}
-            vision["cameras"] = tuple(vision["cameras"])
-            model["vision"] = VisionConfig(**vision)
-        model.setdefault("robot", robot)
-        model.setdefault("n_objects", n_objects)
-        return PRESETS[self.preset].model(**model)
+        return preset_config(self.preset, self.model, robot=robot, n_objects=n_objects)
+
+
+def preset_config(preset: str, overrides: dict | None = None, **defaults) -> KStarConfig:
+    """``preset``'s policy config with ``overrides`` (a ``vision`` dict overrides the preset's
+    vision fields one by one); ``defaults`` fill what the overrides leave out."""
+    model = dict(overrides or {})
+    if isinstance(model.get("vision"), dict):
+        vision = {**vars(PRESETS[preset].model().vision), **model["vision"]}
+        vision["cameras"] = tuple(vision["cameras"])
+        model["vision"] = VisionConfig(**vision)
+    for key, value in defaults.items():
+        model.setdefault(key, value)
+    return PRESETS[preset].model(**model)
