@@ -2,6 +2,7 @@
 
     python bench/keyframe_precision.py CHECKPOINT [CHECKPOINT ...] [--windows 512]
         [--samplers ddim:1 ddim:10 ddpm:10 ddpm:100] [--store HELD_OUT.zarr] [--by-keyframe]
+        [--image-reliance]
 
 For a batch of windows from each checkpoint's training store (or ``--store``: demonstrations of
 other seeds, for the generalisation gap), the next keyframe sampled by the
@@ -10,7 +11,12 @@ windows) and how often the gripper is on the wrong side of 0.5. For a policy wit
 module, ``H_R (cm)`` is the median distance between the TCPs that FK puts at the joint head's
 angles and at the demonstrated ones (the reference pose the denoiser is conditioned on; "–"
 without the module). ``--by-keyframe`` splits the error by which keyframe of its episode
-the target is. No simulation: it separates a
+the target is. ``--image-reliance`` (image policies) asks whether the first keyframe of an
+episode, which only the views can place (every episode starts from the same pose), follows
+them: on windows at an episode's start, the views are exchanged between windows of other
+episodes and the first keyframe sampled again with the same noise; it prints per arm how far
+it moves, how far apart the two episodes' labels are, and the error, with the spread of the
+vision feature over those windows. No simulation: it separates a
 policy that cannot fit its demonstrations from one that fits them and fails in the scene. Needs
 checkpoints (recipes/train.py), so it is not part of ``make bench``.
 """
@@ -24,6 +30,7 @@ import torch
 
 from kstar_rl.checkpoints import checkpoint_stores
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
+from kstar_rl.keys import DEPTH, POINTS, RGB
 from kstar_rl.modules.action_codec import ENV_ARM_DIM
 from kstar_rl.robots import make_robot
 from kstar_rl.training import load_checkpoint, load_policy
@@ -36,6 +43,7 @@ def precision(
     samplers: list[tuple[str, int]],
     store: str | None = None,
     by_keyframe: bool = False,
+    image_reliance: bool = False,
 ) -> list[str]:
     model = load_policy(checkpoint, use_ema=True)
     c = model.config
@@ -69,7 +77,48 @@ def precision(
         )
         if by_keyframe:
             rows += keyframe_rows(storage, batch["index"][:, c.history + 1], error)
+    if image_reliance:
+        rows.append(reliance_row(model, storage, batch, make_robot(c.robot).arm_names))
     return rows
+
+
+def reliance_row(
+    model, storage: ZarrStorage, batch, arm_names: list[str], windows: int = 128
+) -> str:
+    """How far the first keyframe moves when the views are exchanged between episode starts
+    (the same sampling noise), against how far apart those episodes' labels are."""
+    c = model.config
+    if not c.vision.cameras or c.observation_mode != "image":
+        return "|   image reliance | no cameras | | | | | |"
+    first_frames = np.concatenate([[0], storage.episode_ends[:-1]])
+    at_start = np.isin(batch["index"][:, c.history].numpy(), first_frames)
+    starts = batch[torch.from_numpy(at_start)][:windows]
+    observation = starts["observation"]
+    exchanged = observation.clone()
+    for modality, camera in c.observation.image_keys:
+        exchanged[modality, camera] = observation[modality, camera].roll(1, 0)
+    with torch.inference_mode():
+        first = [
+            model.sample(o, 10, "ddim", torch.Generator().manual_seed(0))[0][:, 0]
+            for o in (observation, exchanged)
+        ]
+        newest = {
+            m: {cam: observation[m, cam][:, -1] for cam in c.vision.cameras}
+            for m in {m for m, _ in c.observation.image_keys}
+        }
+        spread = model.vision(newest[RGB], newest.get(DEPTH), newest.get(POINTS)).std(0).mean()
+    label = starts["action"][:, 0]
+    cells = []
+    for k in range(len(arm_names)):
+        xyz = slice(k * ENV_ARM_DIM, k * ENV_ARM_DIM + 3)
+        moved = (first[0][:, xyz] - first[1][:, xyz]).norm(dim=-1).median() * 100
+        apart = (label[:, xyz] - label.roll(1, 0)[:, xyz]).norm(dim=-1).median() * 100
+        error = (first[0][:, xyz] - label[:, xyz]).norm(dim=-1).median() * 100
+        cells.append(f"{arm_names[k]}: moves {moved:.2f}, labels {apart:.2f}, error {error:.2f}")
+    return (
+        f"|   image reliance, first keyframe (cm) | {len(starts)} episode starts | ddim 10 | "
+        f"{'; '.join(cells)} | vision feature spread {spread:.1e} | | |"
+    )
 
 
 def keyframe_rows(storage: ZarrStorage, targets: torch.Tensor, error: torch.Tensor) -> list[str]:
@@ -116,6 +165,11 @@ def main() -> None:
     parser.add_argument(
         "--by-keyframe", action="store_true", help="also the error per target keyframe index"
     )
+    parser.add_argument(
+        "--image-reliance",
+        action="store_true",
+        help="whether the first keyframe follows the views (image policies)",
+    )
     args = parser.parse_args()
     samplers = []
     for spec in args.samplers:
@@ -126,7 +180,9 @@ def main() -> None:
     print("| checkpoint | windows | sampler | median (cm) | p90 (cm) | gripper wrong | H_R (cm) |")
     print("|---|---|---|---|---|---|---|")
     for checkpoint in args.checkpoints:
-        rows = precision(checkpoint, args.windows, samplers, args.store, args.by_keyframe)
+        rows = precision(
+            checkpoint, args.windows, samplers, args.store, args.by_keyframe, args.image_reliance
+        )
         print("\n".join(rows), flush=True)
 
 
