@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from kstar_rl.envs.cameras import CameraConfig, zoom_pairs
+from kstar_rl.envs.cameras import CameraConfig, recorded_zoom, zoom_pairs
 from kstar_rl.keys import (
     DEPTH,
     IMAGE_MODALITIES,
@@ -144,11 +144,11 @@ class PolicyObservation:
                     f"the policy observes ('observation', {modality!r}, {camera!r}) at "
                     f"{list(expected)}; {name} holds it at {list(found)}"
                 )
-        recorded_zoom = zoom_pairs(storage.attributes.get("camera_zoom") or {})
-        if self.cameras and recorded_zoom != self.zoom:
+        store_zoom = recorded_zoom(storage.attributes)
+        if self.cameras and store_zoom != self.zoom:
             raise ObservationMismatchError(
                 f"the policy observes its cameras with zoom {dict(self.zoom) or 'none'}; {name} "
-                f"was recorded with zoom {dict(recorded_zoom) or 'none'}"
+                f"was recorded with zoom {dict(store_zoom) or 'none'}"
             )
         if self.instruction and not storage.attributes.get("instruction"):
             raise ObservationMismatchError(

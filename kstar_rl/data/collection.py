@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 from kstar_rl.data.episodes import episode_frames
 from kstar_rl.data.zarr_storage import ZarrStorage
-from kstar_rl.envs.cameras import CameraConfig, zoom_pairs
+from kstar_rl.envs.cameras import CameraConfig, recorded_zoom, zoom_pairs
 from kstar_rl.envs.controller import ControllerConfig
 from kstar_rl.envs.experts import make_expert, rollout
 from kstar_rl.envs.registration import make_task_env
@@ -145,10 +145,10 @@ def collect(
         raise ValueError(
             f"{store!r} holds {storage.attributes['task']!r} demonstrations, not {config.task!r}"
         )
-    recorded_zoom = zoom_pairs(storage.attributes.get("camera_zoom") or {})
-    if recorded_zoom != config.zoom:
+    recorded = recorded_zoom(storage.attributes)
+    if recorded != config.zoom:
         raise ValueError(
-            f"{store!r} was recorded with camera zoom {dict(recorded_zoom) or 'none'}, this "
+            f"{store!r} was recorded with camera zoom {dict(recorded) or 'none'}, this "
             f"collection asks for {dict(config.zoom) or 'none'}"
         )
     history = dict(storage.attributes.get("collection", {}))

@@ -33,6 +33,11 @@ def zoom_pairs(zoom) -> tuple[tuple[str, float], ...]:
     return pairs
 
 
+def recorded_zoom(attributes) -> tuple[tuple[str, float], ...]:
+    """The zoom a store's attributes say its cameras were recorded with (none: ``()``)."""
+    return zoom_pairs(attributes.get("camera_zoom") or {})
+
+
 def zoomed_fovy(fovy: float, zoom: float) -> float:
     """The vertical field of view (degrees) whose image is the centre 1/zoom of ``fovy``'s."""
     return float(np.rad2deg(2 * np.arctan(np.tan(np.deg2rad(fovy) / 2) / zoom)))

@@ -16,7 +16,7 @@ from torch import nn
 
 from kstar_rl.modules.config import VisionConfig
 from kstar_rl.modules.layers import activation, mlp
-from kstar_rl.modules.vision_input import input_channels, random_shift, stack_views
+from kstar_rl.modules.vision_input import encoder_input, input_channels
 
 
 class SpatialSoftmax(nn.Module):
@@ -63,11 +63,7 @@ class KeypointEncoder(nn.Module):
 
     def keypoints(self, rgb: dict, depth: dict | None = None, points: dict | None = None):
         """``[B, V, K, 2]``: each camera's keypoints, (x, y) in [-1, 1] of its image."""
-        x = stack_views(self.config, self.workspace, rgb, depth, points)  # [B, V, C, H, W]
-        b, v = x.shape[:2]
-        x = x.flatten(0, 1)
-        if self.training and self.config.shift:
-            x = random_shift(x, self.config.shift)
+        x, b, v = encoder_input(self.config, self.workspace, self.training, rgb, depth, points)
         return self.spatial_softmax(self.features(x)).unflatten(0, (b, v))
 
     def forward(self, rgb: dict, depth: dict | None = None, points: dict | None = None):

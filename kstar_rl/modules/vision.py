@@ -20,7 +20,7 @@ from torch import nn
 from kstar_rl.modules.config import VisionConfig
 from kstar_rl.modules.keypoints import KeypointEncoder
 from kstar_rl.modules.layers import activation
-from kstar_rl.modules.vision_input import input_channels, random_shift, stack_views
+from kstar_rl.modules.vision_input import encoder_input, input_channels
 
 
 def vision_encoder(config: VisionConfig, workspace: torch.Tensor) -> nn.Module:
@@ -63,11 +63,7 @@ class VisionEncoder(nn.Module):
         """Per camera: rgb ``[B, H, W, 3]`` uint8, depth ``[B, H, W]`` (m), points
         ``[B, H, W, 3]`` (world frame)."""
         c = self.config
-        x = stack_views(c, self.workspace, rgb, depth, points)  # [B, V, C, H, W]
-        b, v = x.shape[:2]
-        x = x.flatten(0, 1)
-        if self.training and c.shift:
-            x = random_shift(x, c.shift)
+        x, b, v = encoder_input(c, self.workspace, self.training, rgb, depth, points)
         tokens = self.patchify(x).flatten(2).transpose(1, 2)  # [B*V, P, D]
         tokens = tokens.unflatten(0, (b, v)) + self.position + self.view
         encoded = self.transformer(tokens.flatten(1, 2))

@@ -64,3 +64,21 @@ def stack_views(
 
 def input_channels(config: VisionConfig) -> int:
     return 3 + int(config.use_depth) + 3 * int(config.use_points)
+
+
+def encoder_input(
+    config: VisionConfig,
+    workspace: torch.Tensor,
+    training: bool,
+    rgb: dict,
+    depth: dict | None = None,
+    points: dict | None = None,
+) -> tuple[torch.Tensor, int, int]:
+    """The views as one ``[B*V, C, H, W]`` batch, randomly shifted in training (``config.shift``),
+    with B and V to unflatten the encoder's output."""
+    x = stack_views(config, workspace, rgb, depth, points)
+    b, v = x.shape[:2]
+    x = x.flatten(0, 1)
+    if training and config.shift:
+        x = random_shift(x, config.shift)
+    return x, b, v
