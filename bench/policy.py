@@ -18,15 +18,17 @@ the floor of the training-time ratio for the same model at the same efficiency.
 Rows are timed round-robin (one call of each, repeated), so a slow spell of a shared machine
 hits every row alike, and the ratios the targets name are printed against them.
 
-The ``image_cpu`` preset as it trains: ms per keyframe at its 10 DDIM steps, and the real
-training loop's step (`build_run` / `train_step`) on an image store, split into replay sampling
-and the network's update, from the store cached in memory and read lazily. Without ``--store``,
-3 lift_ball demonstrations are recorded with the preset's cameras into a temporary folder.
+The ``image_cpu`` preset as it trains, with each vision encoder (the ViT and the keypoint
+CNN): ms per keyframe at its 10 DDIM steps, and the real training loop's step (`build_run` /
+`train_step`) on an image store, split into replay sampling and the network's update, from the
+store cached in memory and read lazily. Without ``--store``, 3 lift_ball demonstrations are
+recorded with the preset's cameras into a temporary folder.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import statistics
 import tempfile
@@ -44,12 +46,14 @@ from torchrl.objectives import DiffusionBCLoss
 
 from kstar_rl.devices import cpu_threads
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser, KStarDiffuserLoss
+from kstar_rl.modules.config import VISION_ENCODERS
 from kstar_rl.modules.example_batch import policy_batch
 from kstar_rl.robots import make_robot
 from kstar_rl.transforms import RobotGraphFeatures
 
 STEPS = (1, 10, 100)
 KSTAR, DP_EE = "KStar, low-dim", "DP-EE, low-dim"
+POLICIES = (("KStar", False), ("DP-EE", True))  # (name, is DP-EE)
 TARGETS = (  # (label, numerator row, denominator row, target ratio)
     ("KStar / DP-EE, low-dim, 10 steps, batch 1", (KSTAR, 10), (DP_EE, 10), 1.3),
     ("KStar / DiffusionActor, low-dim, 10 steps", (KSTAR, 10), ("TorchRL", 10), 3.0),
@@ -249,6 +253,7 @@ def image_tables(repeats: int, store: str | None) -> None:
     """The image_cpu preset: keyframe latency, and the training loop's step on a store."""
     from kstar_rl.training import PRESETS, TrainSettings
     from kstar_rl.training.loop import build_run, train_step
+    from kstar_rl.training.settings import preset_config
 
     preset = PRESETS["image_cpu"]
     with tempfile.TemporaryDirectory() as tmp:
@@ -256,11 +261,12 @@ def image_tables(repeats: int, store: str | None) -> None:
         path = store or record_image_store(tmp, preset.model().observation)
         print(f"\nimage store: {path if store else '3 lift_ball demonstrations (recorded now)'}\n")
         calls, params = {}, {}
-        for name, dp_ee in (("KStar", False), ("DP-EE", True)):
+        for (policy, dp_ee), encoder in itertools.product(POLICIES, VISION_ENCODERS):
+            name = f"{policy}, {encoder}"
             # the overrides recipes/reproduce.py trains DP-EE with (KStarConfig.dp_ee)
             model = {"use_graph": False, "use_kinematics": False, "joint_state": False}
-            model = model if dp_ee else {}
-            config = preset.model().dp_ee() if dp_ee else preset.model()
+            model = {**(model if dp_ee else {}), "vision": {"encoder": encoder}}
+            config = preset_config("image_cpu", model)
             params[name], made = kstar_calls(name, config, config.vision.cameras)
             calls[(name, "keyframe")] = made[(name, 10)]
             for cache in (True, False):
@@ -277,10 +283,10 @@ def image_tables(repeats: int, store: str | None) -> None:
                 calls[(name, cache, "update")] = lambda run=run, b=batches: train_step(run, b.pop())
         ms = round_robin(calls, max(5, repeats // 3))
     batch = preset.batch_size
-    print("| image_cpu preset | parameters | 10 DDIM steps ms | storage | sampling ms | update ms "
-          "| data share | samples/s |")  # fmt: skip
+    print("| image_cpu preset, encoder | parameters | 10 DDIM steps ms | storage | sampling ms "
+          "| update ms | data share | samples/s |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|")
-    for name in ("KStar", "DP-EE"):
+    for name in (f"{p}, {e}" for (p, _), e in itertools.product(POLICIES, VISION_ENCODERS)):
         for cache in (True, False):
             sample, update = ms[(name, cache, "sample")], ms[(name, cache, "update")]
             print(

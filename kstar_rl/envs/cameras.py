@@ -118,6 +118,24 @@ class CameraRig:
         y = -(v - h / 2) / focal
         return np.stack([x, y, -np.ones_like(x)], axis=-1)
 
+    def image_coordinates(self, data: mujoco.MjData, name: str, points) -> np.ndarray:
+        """[..., 2] where world ``points`` [..., 3] land in camera ``name``'s image as this rig
+        renders it (its zoom included): (x right, y down), -1 to 1 across the image, beyond
+        it outside. The inverse of the rays behind ``points``; for choosing a zoom that keeps
+        an object in view (bench/zoom_fit.py)."""
+        if name not in self._ids:
+            raise ValueError(f"camera {name!r} is not rendered by this rig: {self.config.names}")
+        cam = self._ids[name]
+        rotation = data.cam_xmat[cam].reshape(3, 3)
+        local = (np.asarray(points, dtype=np.float64) - data.cam_xpos[cam]) @ rotation
+        depth = -local[..., 2:3]
+        if np.any(depth <= 0):
+            raise ValueError(f"points behind camera {name!r} have no image position")
+        half_height = np.tan(np.deg2rad(self._fovy[name]) / 2)
+        aspect = self.config.height / self.config.width
+        scale = np.array([aspect, -1.0]) / half_height
+        return local[..., :2] / depth * scale
+
     def render(self, data: mujoco.MjData) -> dict[str, dict[str, np.ndarray]]:
         """``{modality: {camera: array}}``: rgb uint8 [H, W, 3], depth float32 [H, W],
         points float32 [H, W, 3] (world frame)."""

@@ -59,3 +59,22 @@ def test_zoom_is_checked_and_carried_from_config_to_store(tmp_path):
         plain.observation.check_store(storage)
     with pytest.raises(ValueError, match="recorded with camera zoom"):
         collect(store, CollectionConfig.for_policy("lift_ball", 2, plain.observation))
+
+
+def test_image_coordinates_invert_the_rendered_points():
+    env = BimanualEnv("lift_ball")
+    env.reset(seed=1)
+    rig = CameraRig(
+        env.model, CameraConfig(("front", "overhead"), 24, 32, False, False, True, {"front": 2})
+    )
+    rendered = rig.render(env.data)["points"]
+    h, w = 24, 32
+    pixel = np.stack(np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5), axis=-1)
+    centres = pixel / np.array([w, h]) * 2 - 1  # each pixel centre, -1 to 1
+    for name in ("front", "overhead"):
+        near = rendered[name][..., 2] > -10  # pixels that hit geometry, not the far plane
+        got = rig.image_coordinates(env.data, name, rendered[name][near])
+        np.testing.assert_allclose(got, centres[near], atol=1e-4)
+    with pytest.raises(ValueError, match="camera 'wrist' is not rendered by this rig"):
+        rig.image_coordinates(env.data, "wrist", np.zeros(3))
+    rig.close(), env.close()
