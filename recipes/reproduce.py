@@ -107,6 +107,7 @@ SETTINGS = {
     "eval_videos": Setting(int, minimum=0),
     "workers": COUNT,
     "anchor_last": FLAG,
+    "start_weight": Setting(float),
     "progress": FLAG,
     "data_dir": Setting(str),
     "out_dir": Setting(str),
@@ -180,6 +181,7 @@ TRAINING_KEYS = {
     "steps": None,
     "batch_size": None,
     "anchor_last": False,
+    "start_weight": 1.0,
     "preset": "cpu",
     "model": {},
 }
@@ -235,6 +237,7 @@ def run_cell(
         eval_episodes=cfg.eval_episodes,
         eval_videos=cfg.eval_videos,
         anchor_last=cfg.anchor_last,
+        start_weight=cfg.start_weight,
         model=merged_model(cfg, overrides),
     )
     trained = train(settings)

@@ -31,6 +31,7 @@ def keyframe_replay_buffer(
     shard: tuple[int, int] = (0, 1),
     action_source: str = "command",
     anchor_last: bool = False,
+    start_weight: float = 1.0,
     held_out: tuple[int, ...] = (),
     only: tuple[int, ...] | None = None,
     image_history: bool = True,
@@ -43,7 +44,8 @@ def keyframe_replay_buffer(
     ``shard=(rank, world_size)`` samples only that rank's episodes (`KeyframeWindowSampler`).
     ``action_source``: ``"command"`` (the keyframes the expert sent) or ``"measured"`` (the TCP
     poses reached), see `kstar_rl.data.windows`. ``anchor_last``: the last keyframe of each
-    episode is an anchor too, whose targets hold it (`KeyframeWindowSampler`). ``held_out``:
+    episode is an anchor too, whose targets hold it (`KeyframeWindowSampler`). ``start_weight``:
+    how much more often windows anchored at an episode's start are drawn. ``held_out``:
     episode indices never sampled; ``only``: sample just these (a validation split).
     ``image_history=False``: images of the anchor keyframe only (``[B, 1, ...]``), read at that
     frame alone (the storage's `ZarrStorage.image_column`): what the policy's vision encoder
@@ -69,6 +71,7 @@ def keyframe_replay_buffer(
             shard,
             COMMAND_LAG if action_source == "command" else None,
             anchor_last=anchor_last,
+            start_weight=start_weight,
             held_out=held_out,
             only=only,
         ),

@@ -71,6 +71,9 @@ class KeyframeWindowSampler(Sampler):
             keyframe (``action_is_pad`` False: holding is what the demonstration does there).
         held_out: episode indices never sampled (a validation split's episodes).
         only: when given, sample only these episode indices (the validation split itself).
+        start_weight: how much more often a window anchored at an episode's start is drawn
+            than any other (1: uniform). The start window is the one whose targets depend most
+            on the scene (the first reach); in a long episode it is a small share of the rest.
 
     The storage needs ``n_episodes``, ``episode_bounds(e)``, ``keyframes(e)`` and ``revision``
     (a `ZarrStorage` has them). The window table is rebuilt when the revision changes.
@@ -85,6 +88,7 @@ class KeyframeWindowSampler(Sampler):
         anchor_last: bool = False,
         held_out: Sequence[int] = (),
         only: Sequence[int] | None = None,
+        start_weight: float = 1.0,
     ):
         super().__init__()
         if history < 0 or chunk < 1:
@@ -94,12 +98,17 @@ class KeyframeWindowSampler(Sampler):
             raise ValueError(f"shard must be (index, count) with 0 <= index < count, got {shard}")
         if command_lag is not None and command_lag < 0:
             raise ValueError(f"command_lag must be >= 0 or None, got {command_lag}")
+        if isinstance(start_weight, bool) or not float(start_weight) > 0:
+            raise ValueError(f"start_weight must be a number > 0, got {start_weight!r}")
         self.history, self.chunk = int(history), int(chunk)
         self.shard = (index, count)
         self.command_lag = command_lag
         self.anchor_last = bool(anchor_last)
         self.held_out = frozenset(int(e) for e in held_out)
         self.only = None if only is None else frozenset(int(e) for e in only)
+        self.start_weight = float(start_weight)
+        self._weights: torch.Tensor | None = None
+        self._start: torch.Tensor | None = None  # [A]: the window's anchor is an episode start
         self._table: tuple | None = None
         self._table_key: tuple | None = None
 
@@ -114,11 +123,20 @@ class KeyframeWindowSampler(Sampler):
         if self._table_key != key:
             self._table = self._build(storage)
             self._table_key = key
+            self._weights = None
         return self._table
+
+    def weights(self, storage) -> torch.Tensor:
+        """Each window's sampling weight ``[A]``: ``start_weight`` where the anchor is an
+        episode's start, 1 elsewhere."""
+        self.windows(storage)
+        if self._weights is None:
+            self._weights = torch.where(self._start, self.start_weight, 1.0).double()
+        return self._weights
 
     def _build(self, storage) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         n, m = self.history, self.chunk
-        rows, history_pad, action_pad = [], [], []
+        rows, history_pad, action_pad, at_start = [], [], [], []
         for episode in self.episodes(storage):
             start, _ = storage.episode_bounds(episode)
             keyframes = storage.keyframes(episode)
@@ -136,11 +154,13 @@ class KeyframeWindowSampler(Sampler):
                 rows.append(frames)
                 history_pad.append(past < 0)
                 action_pad.append((future > last) & (not holds))
+                at_start.append(j == 0)
         if not rows:
             raise RuntimeError(
                 f"shard {self.shard} of the storage ({storage.n_episodes} episodes) holds no "
                 "keyframe window (no episode with keyframes)"
             )
+        self._start = torch.tensor(at_start)
         return (
             torch.as_tensor(np.stack(rows)),
             torch.as_tensor(np.stack(history_pad)),
@@ -159,11 +179,16 @@ class KeyframeWindowSampler(Sampler):
     def sample(self, storage, batch_size: int) -> tuple[torch.Tensor, dict]:
         rows, history_pad, action_pad = self.windows(storage)
         # the sampler's generator: `Sampler._rng`, which ReplayBuffer.set_rng sets (None: torch's)
-        pick = torch.randint(len(rows), (batch_size,), generator=self._rng)
+        if self.start_weight == 1.0:
+            pick = torch.randint(len(rows), (batch_size,), generator=self._rng)
+        else:
+            pick = torch.multinomial(
+                self.weights(storage), batch_size, replacement=True, generator=self._rng
+            )
         return rows[pick], {HISTORY_IS_PAD: history_pad[pick], ACTION_IS_PAD: action_pad[pick]}
 
     def _empty(self) -> None:
-        self._table = self._table_key = None
+        self._table = self._table_key = self._weights = None
 
     def dumps(self, path):
         """Stateless: the windows follow from the storage."""
@@ -177,6 +202,7 @@ class KeyframeWindowSampler(Sampler):
             "chunk": self.chunk,
             "command_lag": self.command_lag,
             "anchor_last": self.anchor_last,
+            "start_weight": self.start_weight,
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -189,7 +215,8 @@ class KeyframeWindowSampler(Sampler):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(history={self.history}, chunk={self.chunk}, "
-            f"command_lag={self.command_lag}, anchor_last={self.anchor_last})"
+            f"command_lag={self.command_lag}, anchor_last={self.anchor_last}, "
+            f"start_weight={self.start_weight})"
         )
 
 

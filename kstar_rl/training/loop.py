@@ -167,6 +167,7 @@ def build_run(settings: TrainSettings) -> Run:
                 shard=(context.rank, context.world_size) if split == "train" else (0, 1),
                 action_source=settings.action_source,
                 anchor_last=settings.anchor_last,
+                start_weight=settings.start_weight if split == "train" else 1.0,
                 held_out=episodes if split == "train" else (),
                 only=episodes if split == "validation" else None,
                 cache=settings.cache,

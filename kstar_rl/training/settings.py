@@ -87,6 +87,8 @@ class TrainSettings:
     progress: bool = True
     action_source: str = "command"  # labels: keyframes as sent, or "measured" TCP poses
     anchor_last: bool = False  # train on each episode's final state too, holding it
+    # draw windows anchored at an episode's start (the first reach) this many times as often
+    start_weight: float = 1.0
     model: dict[str, Any] = field(default_factory=dict)  # overrides of the preset's model
 
     def __post_init__(self):
@@ -117,6 +119,9 @@ class TrainSettings:
                 raise ValueError(f"{name} must be a number, got {value!r}")
             if not math.isfinite(value) or value < 0 or (positive and value == 0):
                 raise ValueError(f"{name} must be {'> 0' if positive else '>= 0'}, got {value}")
+        weight = self.start_weight
+        if isinstance(weight, bool) or not isinstance(weight, int | float) or not weight > 0:
+            raise ValueError(f"start_weight must be a number > 0, got {weight!r}")
         clip = self.grad_clip_norm
         if clip is not None and (
             isinstance(clip, bool) or not isinstance(clip, int | float) or not clip > 0

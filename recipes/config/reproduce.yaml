@@ -13,6 +13,7 @@ eval_episodes: 10
 eval_videos: 0         # episodes of each training-time evaluation filmed (a table's runs: none)
 workers: 2
 anchor_last: false     # train on each demo's final state too (TrainSettings.anchor_last)
+start_weight: 1.0      # draw episode-start windows so many times as often (TrainSettings.start_weight)
 model: {}              # KStarConfig overrides for every cell (the variant's own win), e.g.
                        # +model.vision.encoder=keypoints; part of what a reused cell must match
 progress: false

@@ -35,6 +35,7 @@ stop_after: null      # end this run after so many steps; resume=latest goes on
 progress: true
 action_source: command  # action labels: the keyframes the expert sent, or "measured" TCP poses
 anchor_last: false    # also train on each episode's last keyframe, holding it (tasks scored on a hold)
+start_weight: 1.0     # draw windows anchored at an episode's start so many times as often (the first reach)
 model: {}             # overrides of the preset's KStarConfig, e.g. +model.use_graph=false
                       # +model.history=0 +model.use_language=true +model.vision.shift=0
 imports: []           # modules that register tasks, robots or encoders (docs/extending.md)

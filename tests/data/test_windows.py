@@ -209,3 +209,24 @@ def test_anchor_only_images_equal_the_windows_newest_and_read_a_seventh(storage,
         ValueError, match="already serves windows whose images are read at column 2"
     ):
         keyframe_replay_buffer(lean_storage, observation_keys=keys)
+
+
+def test_start_weight_draws_episode_starts_that_much_more_often(storage):
+    # windows 0 (episode 0's start) and 3 (episode 1's) are starts; 1 and 2 are not
+    sampler = KeyframeWindowSampler(2, 2, command_lag=None, start_weight=4.0)
+    assert sampler.weights(storage).tolist() == [4.0, 1.0, 1.0, 4.0]
+    assert KeyframeWindowSampler(0, 1).weights(storage).tolist() == [1.0, 1.0, 1.0, 1.0]
+    sampler._rng = torch.Generator().manual_seed(0)  # what ReplayBuffer.set_rng sets
+    rows, pads = sampler.sample(storage, 20000)
+    first = rows[:, 2]  # the anchor's frame
+    share = torch.isin(first, torch.tensor([0, 20])).double().mean().item()
+    assert share == pytest.approx(8 / 10, abs=0.01)  # (4 + 4) / (4 + 1 + 1 + 4)
+    assert pads["history_is_pad"][first == 0].all(dim=0).tolist() == [True, True, False]
+    # the default keeps the uniform draw (the same stream as before the option existed)
+    uniform = KeyframeWindowSampler(2, 2, command_lag=None)
+    uniform._rng = torch.Generator().manual_seed(0)
+    expected = torch.randint(4, (50,), generator=torch.Generator().manual_seed(0))
+    assert torch.equal(uniform.sample(storage, 50)[0], uniform.windows(storage)[0][expected])
+    for bad in (0, -1.0, True):
+        with pytest.raises(ValueError, match="start_weight must be a number > 0"):
+            KeyframeWindowSampler(2, 2, start_weight=bad)

@@ -156,6 +156,7 @@ def test_bad_training_settings_are_refused_before_anything_runs(stores, tmp_path
         ({"action_source": "x"}, "action_source must be one of"),
         ({"resume": 5}, "resume must be a checkpoint path"),
         ({"grad_clip_norm": 0}, "grad_clip_norm must be a number > 0 or null, got 0"),
+        ({"start_weight": 0}, "start_weight must be a number > 0, got 0"),
         ({"model": {"use_grph": False}}, r"model overrides \['use_grph'\] are not KStarConfig"),
         ({"model": {"history": -1}}, "history must be >= 0"),
     ):
