@@ -404,3 +404,11 @@ def test_gradient_accumulation_updates_with_the_mean_of_its_micro_batches(store,
     assert logged["loss_diffusion"].ndim == 0 and together.step == 1
     with pytest.raises(ValueError, match="grad_accumulation must be an integer >= 1"):
         settings(store, tmp_path / "bad", 1, grad_accumulation=0)
+
+
+def test_start_weight_reaches_the_training_sampler(store, tmp_path):
+    run = build_run(settings(store, tmp_path / "w", 1, validation_episodes=1, start_weight=3.0))
+    sampler = run.buffer.buffers[0].sampler
+    assert sampler.start_weight == 3.0
+    weights = sampler.weights(run.buffer.buffers[0].storage)
+    assert weights[0] == 3.0 and (weights == 3.0).sum() == 1  # one training episode, one start
