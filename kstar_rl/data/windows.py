@@ -98,7 +98,11 @@ class KeyframeWindowSampler(Sampler):
             raise ValueError(f"shard must be (index, count) with 0 <= index < count, got {shard}")
         if command_lag is not None and command_lag < 0:
             raise ValueError(f"command_lag must be >= 0 or None, got {command_lag}")
-        if isinstance(start_weight, bool) or not float(start_weight) > 0:
+        if (
+            isinstance(start_weight, bool)
+            or not isinstance(start_weight, int | float)
+            or not start_weight > 0
+        ):
             raise ValueError(f"start_weight must be a number > 0, got {start_weight!r}")
         self.history, self.chunk = int(history), int(chunk)
         self.shard = (index, count)
@@ -107,8 +111,7 @@ class KeyframeWindowSampler(Sampler):
         self.held_out = frozenset(int(e) for e in held_out)
         self.only = None if only is None else frozenset(int(e) for e in only)
         self.start_weight = float(start_weight)
-        self._weights: torch.Tensor | None = None
-        self._start: torch.Tensor | None = None  # [A]: the window's anchor is an episode start
+        self._weights: torch.Tensor | None = None  # [A], set with the window table
         self._table: tuple | None = None
         self._table_key: tuple | None = None
 
@@ -123,15 +126,12 @@ class KeyframeWindowSampler(Sampler):
         if self._table_key != key:
             self._table = self._build(storage)
             self._table_key = key
-            self._weights = None
         return self._table
 
     def weights(self, storage) -> torch.Tensor:
         """Each window's sampling weight ``[A]``: ``start_weight`` where the anchor is an
         episode's start, 1 elsewhere."""
         self.windows(storage)
-        if self._weights is None:
-            self._weights = torch.where(self._start, self.start_weight, 1.0).double()
         return self._weights
 
     def _build(self, storage) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -160,7 +160,7 @@ class KeyframeWindowSampler(Sampler):
                 f"shard {self.shard} of the storage ({storage.n_episodes} episodes) holds no "
                 "keyframe window (no episode with keyframes)"
             )
-        self._start = torch.tensor(at_start)
+        self._weights = torch.where(torch.tensor(at_start), self.start_weight, 1.0).double()
         return (
             torch.as_tensor(np.stack(rows)),
             torch.as_tensor(np.stack(history_pad)),
