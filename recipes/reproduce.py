@@ -8,7 +8,7 @@
 
 Suites (recipes/config/reproduce.yaml): ``main`` (KStar vs DP-EE per task), ``demos``
 (20/50/100), ``chunk`` (1/2/5), ``history`` (0/1/2), ``lambda`` (0.1/0.5/0.9), ``components``
-(full / without kinematics / without graph and kinematics), ``all``. Each cell x seed trains
+(full / without graph / without kinematics / without both), ``all``. Each cell x seed trains
 with `kstar_rl.training.train` (periodic evaluation on, for the success-vs-step curve) and is
 evaluated on ``episodes`` seeded episodes. Finished cells are kept: a rerun resumes where it
 stopped, and a rerun with more ``episodes`` evaluates finished cells again without retraining.
@@ -85,6 +85,9 @@ SUITES = {
     "lambda": [(str(v), {"loss_lambda": v}) for v in (0.1, 0.5, 0.9)],
     "components": [
         ("full", {}),
+        # graph off, kinematics on: with "no graph, no kinematics" it gives the graph's
+        # contribution with the kinematic module on and off (not a row of the paper's table)
+        ("no graph", {"use_graph": False}),
         ("no kinematics", {"use_kinematics": False}),
         ("no graph, no kinematics", {"use_graph": False, "use_kinematics": False}),
     ],

@@ -342,7 +342,7 @@ def test_another_suite_reuses_the_main_cell_and_evaluates_it_again(reproduced):
     printed = subprocess.run(
         components, capture_output=True, text=True, check=True, timeout=600
     ).stdout
-    assert printed.count("(2 episodes)") == 3
+    assert printed.count("(2 episodes)") == 4
     assert checkpoint.stat().st_mtime_ns == trained_at
     assert (tmp_path / "out" / "results_main.md").read_text() == main_table
     assert (
@@ -355,12 +355,13 @@ def test_another_suite_reuses_the_main_cell_and_evaluates_it_again(reproduced):
                 tmp_path / "out" / "components" / variant / "lift_ball" / "seed0" / "result.json"
             ).read_text()
         ).get("same_run_as")
-        for variant in ("full", "no_kinematics", "no_graph_no_kinematics")
+        for variant in ("full", "no_graph", "no_kinematics", "no_graph_no_kinematics")
     }
     # the preset's own configuration is the main KStar cell; the paper's DP-EE reads no joint
     # angles, so "no graph, no kinematics" (which still does) is a cell of its own
     assert copied == {
         "full": "main/kstar/lift_ball/seed0",
+        "no_graph": None,
         "no_kinematics": None,
         "no_graph_no_kinematics": None,
     }
