@@ -631,9 +631,10 @@ class ZarrStorage(Storage):
         return self._with_episode(frames, torch.as_tensor(rows), shape)
 
     def _with_episode(self, frames: TensorDict, rows: torch.Tensor, shape) -> TensorDict:
-        ends = torch.as_tensor(self._ends, dtype=torch.int64)
-        episode = torch.searchsorted(ends, rows.to(torch.int64), right=True)
-        frames.set(EPISODE, episode.reshape(tuple(shape)))
+        # NumPy's search: torch.searchsorted goes through the intra-op thread pool, which
+        # costs ~7 ms a call (not ~3 us) when training threads hold the cores (prefetch)
+        episode = np.searchsorted(self._ends, rows.to(torch.int64).numpy(), side="right")
+        frames.set(EPISODE, torch.from_numpy(episode).reshape(tuple(shape)))
         return frames
 
     def _gather(self, rows: torch.Tensor, shape: tuple[int, ...], paths: list[str]) -> TensorDict:
