@@ -134,6 +134,18 @@ print(imported, opened, peak)
     return imported, opened, peak
 
 
+def disk_use(path: str) -> tuple[float, int, int]:
+    """(GiB of disk blocks, files, folders) under ``path``: folders count, as ``du`` counts them."""
+    blocks, files, folders = 0, 0, 0
+    for folder, _, names in os.walk(path):
+        folders += 1
+        blocks += os.stat(folder).st_blocks
+        for name in names:
+            files += 1
+            blocks += os.stat(os.path.join(folder, name)).st_blocks
+    return blocks * 512 / 2**30, files, folders
+
+
 def store_table(path: str, batches: int) -> None:
     """An existing store as the image_cpu training loop reads it: the time to open it cached
     (everything decoded into memory) and its replay sampling, cached and lazy, median ms per
@@ -142,14 +154,20 @@ def store_table(path: str, batches: int) -> None:
     from kstar_rl.training.loop import build_run
 
     start = time.perf_counter()
-    ZarrStorage(path, cache=True)
+    storage = ZarrStorage(path, cache=True)
     print(f"\n## {path}: opened cached in {time.perf_counter() - start:.1f} s")
+    gib, files, folders = disk_use(path)
+    print(f"on disk: {gib:.2f} GiB, {files} files, {folders} folders")
+    # the policy observes the cameras as the store recorded them (a zoom, if any)
+    zoom = storage.attributes.get("camera_zoom")
+    model = {"vision": {"zoom": zoom}} if zoom else {}
+    del storage
     with tempfile.TemporaryDirectory() as tmp:
         buffers = {}
         for cache in (True, False):
             settings = TrainSettings(
                 store=path, out_dir=f"{tmp}/{cache}", preset="image_cpu", steps=10**6,
-                device="cpu", progress=False, cache=cache, validation_episodes=0,
+                device="cpu", progress=False, cache=cache, validation_episodes=0, model=model,
             )  # fmt: skip
             buffers[cache] = build_run(settings).buffer
         times: dict[bool, list[float]] = {True: [], False: []}

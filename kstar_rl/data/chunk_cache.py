@@ -64,10 +64,13 @@ class ChunkedReader:
             return self._decoded(name, array, rows, lambda: array.get_orthogonal_selection((rows,)))
         out = np.empty((len(rows), *array.shape[1:]), dtype=array.dtype)
         chunk_ids = rows // step
-        for chunk in np.unique(chunk_ids).tolist():
-            where = np.flatnonzero(chunk_ids == chunk)
+        # sorted rows: each chunk's rows are one run, copied by slices
+        starts = np.flatnonzero(np.diff(chunk_ids, prepend=-1)).tolist()
+        ends = [*starts[1:], len(rows)] if starts else []
+        for begin, end in zip(starts, ends, strict=True):
+            chunk = int(chunk_ids[begin])
             block = self._chunk(name, array, chunk, step)
-            out[where] = block[rows[where] - chunk * step]
+            out[begin:end] = block[rows[begin:end] - chunk * step]
         return out
 
     def _chunk(self, name: str, array: zarr.Array, chunk: int, step: int) -> np.ndarray:

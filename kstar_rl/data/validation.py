@@ -81,10 +81,15 @@ def missing_chunks(array: zarr.Array, rows: int) -> list[tuple[int, int]]:
     expected = -(-rows // step)
     if expected == 0:
         return []
-    prefix = array.store_path.path.rstrip("/") + "/c/"
+    # "c/<i>/..." or "c.<i>...." (kstar_rl.data.encoding.CHUNK_KEY_ENCODING), as named
+    separator = getattr(array.metadata.chunk_key_encoding, "separator", "/")
+    folder = array.store_path.path.rstrip("/") + "/"  # a local store lists folders
+    prefix = folder + "c" + separator
     stored = set()
-    for key in sync(_listed(array.store_path.store, prefix)):
-        first = key[len(prefix) :].split("/", 1)[0]
+    for key in sync(_listed(array.store_path.store, folder)):
+        if not key.startswith(prefix):
+            continue
+        first = key[len(prefix) :].split(separator, 1)[0]
         if first.isdigit():
             stored.add(int(first))
     gaps = sorted(set(range(expected)) - stored)

@@ -42,7 +42,7 @@ from torchrl.data.replay_buffers.storages import Storage
 
 from kstar_rl.data import layout
 from kstar_rl.data.chunk_cache import ChunkedReader
-from kstar_rl.data.encoding import chunk_rows, compressors
+from kstar_rl.data.encoding import CHUNK_KEY_ENCODING, chunk_rows, compressors
 from kstar_rl.data.keyframes import KeyframeRule, discover_keyframes
 from kstar_rl.data.layout import StoreError
 from kstar_rl.data.statistics import array_statistics, as_tensors, is_statistic_key
@@ -524,9 +524,10 @@ class ZarrStorage(Storage):
             created = self._data.create_array(
                 path,
                 shape=(0, *frame_shape),
-                chunks=(chunk_rows(value.dtype, frame_shape), *frame_shape),
+                chunks=(chunk_rows(path, value.dtype, frame_shape), *frame_shape),
                 dtype=value.dtype,
-                compressors=compressors(value.dtype, frame_shape),
+                compressors=compressors(path, value.dtype, frame_shape),
+                chunk_key_encoding=CHUNK_KEY_ENCODING,
                 overwrite=True,  # a leftover whose parent group's metadata never landed
             )
             self._arrays[path] = _storing_every_chunk(created)

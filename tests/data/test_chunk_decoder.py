@@ -19,7 +19,7 @@ def _array(root, name, data, rows_per_chunk):
         shape=data.shape,
         chunks=(rows_per_chunk, *data.shape[1:]),
         dtype=data.dtype,
-        compressors=compressors(data.dtype, data.shape[1:]),
+        compressors=compressors(name, data.dtype, data.shape[1:]),
     )
     array[:] = data
     return array

@@ -12,6 +12,7 @@ import zarr
 from synthetic_data import ATTRIBUTES, synthetic_episode
 
 from kstar_rl.data.layout import StoreError
+from kstar_rl.data.validation import missing_chunks
 from kstar_rl.data.verify import main as verify_main
 from kstar_rl.data.zarr_storage import ZarrStorage
 
@@ -25,6 +26,12 @@ def store(store_path):
     for length in LENGTHS:
         storage.append_episode(synthetic_episode(rng, length), keyframes=[length - 1])
     return store_path
+
+
+def _chunk_file(store: str, key: str, *coords: int) -> Path:
+    """The file of one chunk of ``data/<key>``, named as that array's metadata names it."""
+    array = zarr.open_group(store, mode="r")[f"data/{key}"]
+    return Path(store, "data", *key.split("/"), array.metadata.encode_chunk_key(coords))
 
 
 def _set_ends(path: str, ends, dtype="int64") -> None:
@@ -64,7 +71,7 @@ def test_keyframes_outside_their_episode_are_refused(store):
 
 
 def test_a_deleted_chunk_is_named_with_its_key_and_rows(store):
-    Path(store, "data", "joint_pos", "c", "0", "0").unlink()
+    _chunk_file(store, "joint_pos", 0, 0).unlink()
     with pytest.raises(
         StoreError,
         match=r"'data/joint_pos' is missing 1 chunk of its committed rows: rows \[0, 31\)",
@@ -74,7 +81,7 @@ def test_a_deleted_chunk_is_named_with_its_key_and_rows(store):
 
 def test_a_deleted_image_chunk_is_found_by_verify(store):
     """Image chunks (one per frame) are listed by `verify` only: opening would list every frame."""
-    Path(store, "data", "rgb", "front", "c", "15", "0", "0", "0").unlink()
+    _chunk_file(store, "rgb/front", 15, 0, 0, 0).unlink()
     problems = ZarrStorage(store).verify()
     assert problems == [
         f"{store!r}: 'data/rgb/front' is missing 1 chunk of its committed rows: rows [15, 16)"
@@ -84,7 +91,7 @@ def test_a_deleted_image_chunk_is_found_by_verify(store):
 def test_a_corrupted_chunk_names_store_key_and_chunk_and_verify_exits_nonzero(store, capsys):
     assert verify_main([store]) == 0
     assert f"ok {store}: 3 episodes, 31 frames" in capsys.readouterr().out
-    chunk = Path(store, "data", "joint_pos", "c", "0", "0")
+    chunk = _chunk_file(store, "joint_pos", 0, 0)
     chunk.write_bytes(np.random.default_rng(1).bytes(chunk.stat().st_size))
     storage = ZarrStorage(store)  # lazy: opening reads no chunk of data
     with pytest.raises(StoreError, match=r"'data/joint_pos' chunk 0 \(rows \[0, 31\)\) cannot be"):
@@ -105,3 +112,22 @@ def test_creating_a_store_in_an_existing_folder_deletes_nothing_there(tmp_path):
     (folder / "keep.txt").write_text("mine")
     ZarrStorage(str(folder), mode="a", attributes=ATTRIBUTES)
     assert (folder / "keep.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("separator", ["/", "."])
+def test_missing_chunks_are_found_under_either_chunk_naming(tmp_path, separator):
+    """Stores written before the flat naming (``c/<i>/<j>``) are checked as before."""
+    root = zarr.open_group(tmp_path / "store.zarr", mode="w")
+    array = root.create_array(
+        "x",
+        shape=(8, 3),
+        chunks=(2, 3),
+        dtype="float32",
+        chunk_key_encoding={"name": "default", "separator": separator},
+        config={"write_empty_chunks": True},
+    )
+    array[:] = 1.0
+    assert missing_chunks(array, 8) == []
+    Path(tmp_path, "store.zarr", "x", array.metadata.encode_chunk_key((1, 0))).unlink()
+    assert missing_chunks(array, 8) == [(2, 4)]
+    assert missing_chunks(array, 2) == []

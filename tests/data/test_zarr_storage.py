@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import pickle
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -126,14 +127,21 @@ def test_metadata_attributes_and_statistics(store_path):
     assert reopened.attributes["robot"] == "panda"
     assert reopened.attributes["format_version"] == layout.FORMAT_VERSION
     assert reopened._info["statistics"]["frames"] == 75  # stored, not recomputed
-    # arrays: images one frame per chunk, low-dim keys in time blocks, Blosc zstd
+    # arrays: images one frame per chunk, low-dim keys in time blocks (Blosc zstd), depth
+    # maps in blocks of about 64 KiB, images and maps with Blosc lz4hc (kstar_rl/data/encoding.py)
     root = zarr.open_group(store_path, mode="r")
     assert root["data/rgb/front"].chunks[0] == 1
-    # float depth maps in time blocks: one-frame chunks were 5x larger on disk and no faster
-    # to sample lazily (docs/performance.md, "Lazy image reads")
-    assert root["data/depth/front"].chunks[0] > 1
+    depth = root["data/depth/front"]
+    assert depth.chunks[0] == max(1, (64 << 10) // (depth.shape[1] * depth.shape[2] * 4))
     assert root["data/joint_pos"].chunks[0] > 1000  # 4 float32 joints: 16384 rows
     assert root["data/joint_pos"].compressors[0].cname.value == "zstd"
+    assert root["data/tcp_pose"].compressors[0].cname.value == "zstd"  # [2, 7]: not a map
+    assert root["data/rgb/front"].compressors[0].cname.value == "lz4hc"
+    assert depth.compressors[0].cname.value == "lz4hc"
+    # chunk files straight in the array's folder: no folder per chunk coordinate
+    chunk_files = list(Path(store_path, "data", "rgb", "front").iterdir())
+    assert sorted(p.name for p in chunk_files if p.is_dir()) == []
+    assert Path(store_path, "data", "rgb", "front", "c.0.0.0.0").is_file()
 
 
 def test_replay_buffer_with_slice_sampler_reads_only_what_it_samples(store_path):
