@@ -22,7 +22,8 @@ or ``image_cpu`` (two 64 px RGB-D cameras, no object poses). Demonstrations are 
 the preset's policy observes them, into ``<data_dir>/<task>_<demos>[_<preset>].zarr``; an
 out_dir holds one preset (a cell trained with another is refused). DP-EE in ``main`` is the
 paper's (`KStarConfig.dp_ee`: no joint angles at all); the components suite's "no graph, no
-kinematics" is KStar's network with those parts off (`without_graph_and_kinematics`).
+kinematics" is KStar's network with those parts off (`without_graph_and_kinematics`); in
+image mode, which reads no joint angle as state, that is the paper's DP-EE and reuses its cell.
 """
 
 from __future__ import annotations
@@ -175,6 +176,10 @@ def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tupl
     demos, overrides = split_demos(cfg, overrides)
     preset = PRESETS[cfg.preset].model()
     changed = {k: v for k, v in overrides.items() if getattr(preset, k) != v}
+    if preset.observation_mode != "low_dim":
+        # image mode reads no joint angle as state either way (KStarConfig.observation): there
+        # "no graph, no kinematics" is the paper's DP-EE, bit for bit
+        changed.pop("joint_state", None)
     return task, seed, demos, tuple(sorted(changed.items()))
 
 

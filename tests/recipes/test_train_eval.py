@@ -319,6 +319,14 @@ def test_reproduce_at_tiny_scale(reproduced):
     assert results[0]["model"] == {}
     with pytest.raises(ValueError, match=r"was trained with model=\{\}, but this run asks"):
         recipe.run_cell(keypoints, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+    # image mode reads no joint angle as state: the components' "no graph, no kinematics" is
+    # the main suite's DP-EE there (one training), and a cell of its own in low-dim mode
+    dp_ee = dict(recipe.SUITES["main"])["dp_ee"]
+    neither = dict(recipe.SUITES["components"])["no graph, no kinematics"]
+    image = reproduce_config([*overrides, "preset=image_cpu"])
+    identity = recipe.run_identity
+    assert identity(image, task, neither, 0) == identity(image, task, dp_ee, 0)
+    assert identity(cfg, task, neither, 0) != identity(cfg, task, dp_ee, 0)
 
 
 @pytest.mark.slow
