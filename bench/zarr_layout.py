@@ -120,7 +120,7 @@ def main() -> None:
                     )
         if depth is None:
             return
-        for chunk in (4, 16):  # float32 depth: chunk_rows gives 16 rows of 64 x 64
+        for chunk in (4, 16):  # 64 x 64 float32 depth: chunk_rows gives 4 rows (16 before)
             for name, codec in COMPRESSORS.items():
                 size, write, read = measure(root, f"a{k}", depth, chunk, codec, "shuffle")
                 k += 1

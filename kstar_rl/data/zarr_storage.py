@@ -633,7 +633,7 @@ class ZarrStorage(Storage):
 
     def _with_episode(self, frames: TensorDict, rows: torch.Tensor, shape) -> TensorDict:
         # NumPy's search: torch.searchsorted goes through the intra-op thread pool, which
-        # costs ~7 ms a call (not ~3 us) when training threads hold the cores (prefetch)
+        # cost ~7 ms a call (not ~3 us) while other threads held both cores
         episode = np.searchsorted(self._ends, rows.to(torch.int64).numpy(), side="right")
         frames.set(EPISODE, torch.from_numpy(episode).reshape(tuple(shape)))
         return frames
