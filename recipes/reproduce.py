@@ -176,10 +176,10 @@ def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tupl
     demos, overrides = split_demos(cfg, overrides)
     preset = PRESETS[cfg.preset].model()
     changed = {k: v for k, v in overrides.items() if getattr(preset, k) != v}
-    if preset.observation_mode != "low_dim":
-        # image mode reads no joint angle as state either way (KStarConfig.observation): there
-        # "no graph, no kinematics" is the paper's DP-EE, bit for bit
-        changed.pop("joint_state", None)
+    # in image mode "no graph, no kinematics" is the paper's DP-EE, bit for bit: joint_state
+    # is inert there (KStarConfig.inert)
+    inert = preset.replace(**changed).inert
+    changed = {k: v for k, v in changed.items() if k not in inert}
     return task, seed, demos, tuple(sorted(changed.items()))
 
 

@@ -228,6 +228,20 @@ class KStarConfig:
         return self.replace(use_graph=False, use_kinematics=False)
 
     @property
+    def inert(self) -> frozenset[str]:
+        """Fields this configuration never reads: changing one changes neither the network nor
+        what it observes (image mode feeds no joint angle to its state encoder, low-dim mode
+        builds no vision encoder, the graph's and the joint head's widths act only while they
+        are on). `recipes/reproduce.py` leaves them out of a cell's identity, so two names for
+        one policy train once."""
+        inert = {"vision"} if self.observation_mode == "low_dim" else {"joint_state"}
+        if not self.use_graph:
+            inert |= {"graph_encoder", "graph_layers", "graph_hidden", "inter_arm_edges"}
+        if not self.use_kinematics:
+            inert.add("joint_head_hidden")
+        return frozenset(inert)
+
+    @property
     def timesteps(self) -> int:
         return self.history + 1
 

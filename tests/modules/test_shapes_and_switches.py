@@ -223,3 +223,55 @@ def test_random_shift_jitters_training_views_only():
     torch.testing.assert_close(first, second)
     model.train()
     assert not torch.allclose(model.condition(batch).features, model.condition(batch).features)
+
+
+# a value other than every preset's for each field that `KStarConfig.inert` may name
+OTHER_VALUES = dict(
+    joint_state=False,
+    vision=VisionConfig(cameras=("overhead",), image_size=32, patch_size=8, hidden=32, layers=1),
+    graph_encoder="gat",
+    graph_layers=2,
+    graph_hidden=32,
+    inter_arm_edges=True,
+    joint_head_hidden=64,
+)
+
+
+def _network(config: KStarConfig) -> tuple:
+    torch.manual_seed(0)
+    model = KStarDiffuser(config)
+    weights = {k: v.clone() for k, v in model.state_dict().items()}
+    return config.observation, weights
+
+
+def _same_network(a: tuple, b: tuple) -> bool:
+    (seen_a, weights_a), (seen_b, weights_b) = a, b
+    return (
+        seen_a == seen_b
+        and weights_a.keys() == weights_b.keys()
+        and all(
+            weights_a[k].shape == weights_b[k].shape and torch.equal(weights_a[k], weights_b[k])
+            for k in weights_a
+        )
+    )
+
+
+@pytest.mark.parametrize("preset", ["cpu", "image_cpu"])
+@pytest.mark.parametrize(
+    "switches",
+    [
+        dict(),
+        dict(use_graph=False),
+        dict(use_kinematics=False),
+        dict(use_graph=False, use_kinematics=False),
+    ],
+    ids=lambda s: ",".join(f"{k}={v}" for k, v in s.items()) or "full",
+)
+def test_inert_fields_change_nothing_and_the_others_do(preset, switches):
+    """What `inert` names leaves the built network and its observation as they were (so
+    reproduce may treat the two configs as one cell); every other listed field changes them."""
+    config = getattr(KStarConfig, preset)(**switches)
+    reference = _network(config)
+    for field, value in OTHER_VALUES.items():
+        same = _same_network(reference, _network(config.replace(**{field: value})))
+        assert same == (field in config.inert), (field, config.inert)
