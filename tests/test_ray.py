@@ -46,7 +46,7 @@ def test_shards_cover_the_seeds_once():
 def test_ray_results_equal_the_local_ones_with_a_worker_killed(tmp_path):
     torch.manual_seed(0)
     model = KStarDiffuser(KStarConfig.cpu()).eval()
-    kwargs = dict(episodes=2, video_episodes=0, steps=2)
+    kwargs = dict(episodes=4, video_episodes=0, steps=2)  # two episodes a shard: time to see one
     local = evaluate(model, "lift_ball", workers=1, **kwargs)
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     killed = []
@@ -54,12 +54,14 @@ def test_ray_results_equal_the_local_ones_with_a_worker_killed(tmp_path):
     def kill_one():  # as soon as a shard runs, kill its worker process
         deadline = time.time() + 400
         while time.time() < deadline and not killed:
-            pids = shard_processes()
-            if pids:
-                time.sleep(1.0)  # mid-episode
-                os.kill(pids[0], signal.SIGKILL)
-                killed.append(pids[0])
-            time.sleep(0.2)
+            for pid in shard_processes():
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except ProcessLookupError:  # its shard ended and Ray reaped the idle worker
+                    continue
+                killed.append(pid)
+                break
+            time.sleep(0.05)
 
     killer = threading.Thread(target=kill_one, daemon=True)
     killer.start()
