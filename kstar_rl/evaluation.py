@@ -170,6 +170,14 @@ class EvaluationReport:
         data = {"summary": self.summary(), "episodes": [asdict(e) for e in self.episodes]}
         path.write_text(json.dumps(data, indent=1))
 
+    @classmethod
+    def read_json(cls, path: str | Path) -> EvaluationReport:
+        """A report `write_json` wrote (an evaluation's ``<task>_evaluation.json``)."""
+        data = json.loads(Path(path).read_text())
+        summary = data["summary"]
+        episodes = [EpisodeResult(**episode) for episode in data["episodes"]]
+        return cls(summary["task"], episodes, summary["seconds"], summary["video"])
+
 
 def policy_env(
     task: str,

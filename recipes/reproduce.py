@@ -10,8 +10,11 @@ Suites (recipes/config/reproduce.yaml): ``main`` (KStar vs DP-EE per task), ``de
 (20/50/100), ``chunk`` (1/2/5), ``history`` (0/1/2), ``lambda`` (0.1/0.5/0.9), ``components``
 (full / without graph / without kinematics / without both), ``all``. Each cell x seed trains
 with `kstar_rl.training.train` (periodic evaluation on, for the success-vs-step curve) and is
-evaluated on ``episodes`` seeded episodes. Finished cells are kept: a rerun resumes where it
+evaluated on ``episodes`` seeded episodes (from seed 100000); with ``keptback_seed`` set, also
+on as many from that seed, into ``<cell>/keptback`` (the numbers to report when the first
+seeds were looked at while choosing settings). Finished cells are kept: a rerun resumes where it
 stopped, and a rerun with more ``episodes`` evaluates finished cells again without retraining.
+Progress goes to the console and ``<out_dir>/reproduce.log``, a line at a time.
 Writes ``<out>/results_<suite>.json``, ``<out>/results_<suite>.md`` (our table beside the
 paper's numbers, docs/method.md §6, KStar's mean gap over DP-EE with a bootstrap interval, and one
 row per cell) and PNG plots, named after the suite, so that suites run one after another into
@@ -29,7 +32,9 @@ image mode, which reads no joint angle as state, that is the paper's DP-EE and r
 from __future__ import annotations
 
 import json
+import logging
 import os
+from collections import Counter
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -42,12 +47,16 @@ import matplotlib.pyplot as plt
 import numpy as np
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
-from kstar_rl.evaluation import evaluate, mean_gap_interval
+from kstar_rl.evaluation import EVAL_SEED_OFFSET, EvaluationReport, evaluate, mean_gap_interval
 from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, Setting, check_settings
 from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
 from kstar_rl.training.settings import preset_config
+
+# Hydra sends it to the console and to <out_dir>/reproduce.log, a line at a time
+log = logging.getLogger("reproduce")
 
 # docs/method.md §6: RLBench2 success %, 100 demos unless noted (mean over the five Panda tasks for
 # the ablations, per task for the main table)
@@ -106,6 +115,7 @@ SETTINGS = {
     "steps": COUNT,
     "batch_size": COUNT,
     "episodes": COUNT,
+    "keptback_seed": Setting(int, minimum=0, nullable=True),
     "eval_every": Setting(int, minimum=0),
     "eval_episodes": COUNT,
     "eval_videos": Setting(int, minimum=0),
@@ -227,10 +237,26 @@ def run_cell(
     (`reevaluate`), not retrained."""
     folder = cell_folder(out, suite, variant, task, seed)
     result = reused_result(cfg, suite, variant, task, overrides, seed, out, folder)
-    if result is not None:
-        return result
+    if result is None:
+        result = trained_result(cfg, suite, variant, task, overrides, seed, folder)
+    return with_keptback(cfg, result, folder, out)
+
+
+def trained_result(
+    cfg: DictConfig, suite: str, variant: str, task: str, overrides: dict, seed: int, folder: Path
+) -> dict:
+    """Train one cell from its demonstrations and evaluate it (resuming a stopped training)."""
     demos, overrides = split_demos(cfg, overrides)
     store = demonstrations(cfg, task, demos)
+    log.info(
+        "%s / %s / %s seed %d: training %d steps into %s",
+        suite,
+        variant,
+        task,
+        seed,
+        cfg.steps,
+        folder,
+    )
     settings = TrainSettings(
         store=str(store),
         preset=cfg.preset,
@@ -297,15 +323,22 @@ def reused_result(
     return result
 
 
-def demonstrations(cfg: DictConfig, task: str, demos: int) -> Path:
-    """The cell's store, collected (or completed) with what the preset's policies observe
-    (with the run's ``model`` overrides: a zoomed camera gets a store of its own, named after
-    the zoom); cells of one task and preset share it."""
+def store_path(cfg: DictConfig, task: str, demos: int) -> Path:
+    """Where a cell's demonstrations live: one store per task, count and preset, and per zoom
+    (the run's ``model`` overrides can zoom a camera, which changes what is recorded)."""
     observation = preset_config(cfg.preset, plain(cfg.get("model"))).observation
     suffix = "" if cfg.preset == "cpu" else f"_{cfg.preset}"
     suffix += "".join(f"_zoom-{camera}{factor:g}" for camera, factor in observation.zoom)
-    store = Path(cfg.data_dir) / f"{task}_{demos}{suffix}.zarr"
+    return Path(cfg.data_dir) / f"{task}_{demos}{suffix}.zarr"
+
+
+def demonstrations(cfg: DictConfig, task: str, demos: int) -> Path:
+    """The cell's store (`store_path`), collected (or completed) with what the preset's
+    policies observe; cells of one task and preset share it."""
+    observation = preset_config(cfg.preset, plain(cfg.get("model"))).observation
+    store = store_path(cfg, task, demos)
     store.parent.mkdir(parents=True, exist_ok=True)
+    log.info("%s: %d demonstrations in %s", task, demos, store)
     collect(str(store), CollectionConfig.for_policy(task, demos, observation, workers=cfg.workers))
     return store
 
@@ -322,6 +355,85 @@ def evaluation(cfg: DictConfig, task: str, checkpoint: Path, folder: Path) -> di
         workers=cfg.workers,
     )
     return {**report.summary(), "outcomes": [e.success for e in report.episodes]}
+
+
+def check_keptback_seeds(cfg: DictConfig) -> None:
+    """The kept-back seeds must not be the first evaluation's (checked before anything runs)."""
+    first = cfg.get("keptback_seed")
+    if (
+        first is not None
+        and first < EVAL_SEED_OFFSET + cfg.episodes
+        and (EVAL_SEED_OFFSET < first + cfg.episodes)
+    ):
+        raise ValueError(
+            f"keptback_seed={first} overlaps the first evaluation's seeds {EVAL_SEED_OFFSET}.."
+            f"{EVAL_SEED_OFFSET + cfg.episodes - 1}; expected a first seed at or above "
+            f"{EVAL_SEED_OFFSET + cfg.episodes} or at most {EVAL_SEED_OFFSET - cfg.episodes}"
+        )
+
+
+def with_keptback(cfg: DictConfig, result: dict, folder: Path, out: Path) -> dict:
+    """The cell's result with its evaluation on the kept-back seeds (``keptback_seed``), added
+    and saved when the run asks for one and the result lacks it."""
+    first = cfg.get("keptback_seed")
+    if first is None:
+        return result
+    recorded = result.get("keptback") or {}
+    if recorded.get("first_seed") == first and recorded.get("episodes") == cfg.episodes:
+        return result
+    origin = result.get("same_run_as")
+    trained = out / origin if origin else folder  # a twin's checkpoint is its origin's
+    store = store_path(cfg, result["task"], result["demos"])
+    result = {**result, "keptback": keptback_evaluation(cfg, result["task"], trained, store)}
+    (folder / "result.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def keptback_evaluation(cfg: DictConfig, task: str, trained: Path, store: Path) -> dict:
+    """A checkpoint's summary on ``episodes`` seeds from ``keptback_seed``, seeds no
+    demonstration and no first evaluation used: the numbers to report when the first
+    evaluation's seeds have been looked at while choosing. Kept in
+    ``<cell>/keptback/<task>_evaluation.json`` (what `recipes/evaluate.py` writes there with
+    ``out_dir=<cell>/keptback``); a file already there that starts with those seeds is read
+    back, one with other seeds is refused rather than overwritten."""
+    first, episodes = cfg.keptback_seed, cfg.episodes
+    wanted = list(range(first, first + episodes))
+    if store.exists():
+        demonstrated = sorted(set(wanted) & set(ZarrStorage(str(store)).episode_seeds.tolist()))
+        if demonstrated:
+            raise ValueError(
+                f"keptback_seed={first}: seeds {demonstrated[:5]} are demonstrations in {store}; "
+                "expected seeds no demonstration used"
+            )
+    path = trained / "keptback" / f"{task}_evaluation.json"
+    report = EvaluationReport.read_json(path) if path.exists() else None
+    if report is not None:
+        seeds = [e.seed for e in report.episodes]
+        if seeds[:episodes] == wanted:
+            report.episodes = report.episodes[:episodes]
+        elif seeds and seeds == wanted[: len(seeds)]:
+            report = None  # fewer of the same seeds: evaluated again on all of them
+        else:
+            held = f"seeds {seeds[0]}..{seeds[-1]}" if seeds else "no episode"
+            raise ValueError(
+                f"{path} holds {held}, but this run asks for seeds {first}..{wanted[-1]}; "
+                "move it, or ask for the keptback_seed it was evaluated from"
+            )
+    if report is None:
+        log.info(
+            "%s: evaluating %s on the kept-back seeds %d..%d", task, trained, first, wanted[-1]
+        )
+        report = evaluate(
+            load_policy(trained / "final.pt"),
+            task,
+            episodes,
+            first_seed=first,
+            video_episodes=0,
+            out_dir=trained / "keptback",
+            workers=cfg.workers,
+        )
+    outcomes = [e.success for e in report.episodes]
+    return {**report.summary(), "first_seed": first, "outcomes": outcomes}
 
 
 def reevaluate(cfg: DictConfig, folder: Path, result: dict) -> dict:
@@ -388,15 +500,22 @@ def cell_lines(results: list[dict]) -> list[str]:
         "## Cells",
         "",
         "| suite | variant | task | seed | during training (step: success %) | success % (95% CI) "
-        "| IK failure % | self-collision % | keyframes / episode | same run as |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| kept-back success % (95% CI) | IK failure % | self-collision % | keyframes / episode "
+        "| same run as |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+
+    def success(summary: dict | None) -> str:
+        if not summary:
+            return "–"
+        low, high = summary["success_ci95"]
+        return f"{100 * summary['success_rate']:.0f} ({100 * low:.0f}–{100 * high:.0f})"
+
     for r in results:
         during = ", ".join(f"{step}: {100 * rate:.0f}" for step, rate in r.get("evaluations", []))
-        low, high = r["success_ci95"]
         lines.append(
             f"| {r['suite']} | {r['variant']} | {r['task']} | {r['seed']} | {during or '–'} "
-            f"| {100 * r['success_rate']:.0f} ({100 * low:.0f}–{100 * high:.0f}) "
+            f"| {success(r)} | {success(r.get('keptback'))} "
             f"| {100 * r['ik_failure_rate']:.0f} | {100 * r['self_collision_rate']:.0f} "
             f"| {r['mean_keyframe_steps']:.1f} | {r.get('same_run_as') or '–'} |"
         )
@@ -404,23 +523,35 @@ def cell_lines(results: list[dict]) -> list[str]:
 
 
 def gap_lines(results: list[dict], tasks: list[str]) -> list[str]:
-    """KStar's mean success minus DP-EE's over the tasks, with its bootstrap interval; empty
-    while a main cell lacks per-episode outcomes (cells run before they were recorded)."""
-    outcomes: dict = {}
-    for r in results:
-        if r["suite"] == "main":
-            outcomes.setdefault((r["variant"], r["task"]), []).append(r.get("outcomes"))
-    per_policy = [[outcomes.get((v, t), []) for t in tasks] for v in ("kstar", "dp_ee")]
-    if not all(runs and all(runs) for policy in per_policy for runs in policy):
-        return []
-    gap, low, high = mean_gap_interval(*per_policy)
-    return [
-        f"KStar minus DP-EE, mean over {len(tasks)} task{'s' * (len(tasks) != 1)}: "
-        f"{100 * gap:+.1f} points (95% "
-        f"interval {100 * low:+.1f} to {100 * high:+.1f}; bootstrap over training seeds, "
-        "then episodes).",
-        "",
-    ]
+    """KStar's mean success minus DP-EE's over the tasks, with its bootstrap interval, on the
+    first evaluation's seeds and (where every cell has them) the kept-back ones; empty while a
+    main cell lacks per-episode outcomes (cells run before they were recorded)."""
+    lines = []
+    for where, outcomes_of in (
+        ("", lambda r: r.get("outcomes")),
+        (" on the kept-back seeds", lambda r: (r.get("keptback") or {}).get("outcomes")),
+    ):
+        outcomes: dict = {}
+        for r in results:
+            if r["suite"] == "main":
+                outcomes.setdefault((r["variant"], r["task"]), []).append(outcomes_of(r))
+        per_policy = [[outcomes.get((v, t), []) for t in tasks] for v in ("kstar", "dp_ee")]
+        if not all(runs and all(runs) for policy in per_policy for runs in policy):
+            continue
+        gap, low, high = mean_gap_interval(*per_policy)
+        lines.append(
+            f"KStar minus DP-EE{where}, mean over {len(tasks)} task{'s' * (len(tasks) != 1)}: "
+            f"{100 * gap:+.1f} points (95% interval {100 * low:+.1f} to {100 * high:+.1f}; "
+            "bootstrap over training seeds, then episodes)."
+        )
+    seeds = Counter((r["variant"], r["task"]) for r in results if r["suite"] == "main")
+    single = [t for t in tasks if min(seeds[("kstar", t)], seeds[("dp_ee", t)]) == 1]
+    if lines and single:
+        lines.append(
+            f"One training seed on {', '.join(single)}: there the interval carries the "
+            "evaluation's noise only, not the spread between training runs."
+        )
+    return [*lines, ""] if lines else []
 
 
 def _save(fig, path: Path) -> Path:
@@ -472,6 +603,7 @@ def plots(results: list[dict], summary: dict, out: Path) -> list[Path]:
 def main(cfg: DictConfig) -> None:
     check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "reproduce")
     cells(cfg)  # unknown suites and variants, before anything is collected
+    check_keptback_seeds(cfg)
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     command_line = list(hydra.core.hydra_config.HydraConfig.get().overrides.task)
@@ -480,17 +612,19 @@ def main(cfg: DictConfig) -> None:
         for seed in cfg.seeds:
             result = run_cell(cfg, suite, variant, task, overrides, seed, out)
             results.append(result)
-            print(
+            kept = result.get("keptback")
+            log.info(
                 f"{suite:10s} {variant:24s} {task:20s} seed {seed}: "
                 f"{result['success_rate']:.0%} ({result['episodes']} episodes)"
+                + (f"; kept-back seeds {kept['success_rate']:.0%}" if kept else "")
             )
     summary = aggregate(results)
     name = f"results_{cfg.suite}"
     (out / f"{name}.json").write_text(json.dumps(results, indent=1))
     (out / f"{name}.md").write_text(markdown(summary, results, cfg, command_line))
     for path in plots(results, summary, out):
-        print(f"plot: {path}")
-    print(f"table: {out / f'{name}.md'}")
+        log.info(f"plot: {path}")
+    log.info(f"table: {out / f'{name}.md'}")
 
 
 if __name__ == "__main__":

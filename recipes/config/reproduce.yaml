@@ -8,6 +8,8 @@ demos: 100
 steps: 3000
 batch_size: 64
 episodes: 20
+keptback_seed: null    # also evaluate every cell on `episodes` seeds from this one (e.g. 200000),
+                       # into <cell>/keptback: seeds nobody looked at while choosing settings
 eval_every: 1000       # success vs training step (the supplement's Figure C)
 eval_episodes: 10
 eval_videos: 0         # episodes of each training-time evaluation filmed (a table's runs: none)

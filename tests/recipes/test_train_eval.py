@@ -13,7 +13,7 @@ import torch
 from omegaconf import OmegaConf
 
 from kstar_rl.data.collection import CollectionConfig, collect
-from kstar_rl.evaluation import evaluate, wilson_interval
+from kstar_rl.evaluation import EvaluationReport, evaluate, wilson_interval
 from kstar_rl.modules import KStarDiffuser
 from kstar_rl.pretrained import pretrained_tasks
 from kstar_rl.training import (
@@ -269,6 +269,7 @@ def reproduced(tmp_path_factory):
         "steps=4",
         "batch_size=4",
         "episodes=1",
+        "keptback_seed=200000",
         "eval_every=4",
         "eval_episodes=1",
         "workers=1",
@@ -288,8 +289,18 @@ def test_reproduce_at_tiny_scale(reproduced):
     table = (tmp_path / "out" / "results_main.md").read_text()
     assert "| kstar |" in table and "| dp_ee |" in table and "lift_ball 98.7" in table
     assert "KStar minus DP-EE, mean over 1 task:" in table
+    assert "KStar minus DP-EE on the kept-back seeds, mean over 1 task:" in table
+    assert "One training seed on lift_ball:" in table
     assert "| main | kstar | lift_ball | 0 | 4: " in table  # the per-cell rows
+    # progress reaches Hydra's log file a line at a time, not only the console
+    assert "main       kstar" in (tmp_path / "out" / "reproduce.log").read_text()
     results = json.loads((tmp_path / "out" / "results_main.json").read_text())
+    kept = results[0]["keptback"]
+    assert kept["first_seed"] == 200000 and len(kept["outcomes"]) == kept["episodes"] == 1
+    kept_file = tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed0" / "keptback"
+    assert [
+        e.seed for e in EvaluationReport.read_json(kept_file / "lift_ball_evaluation.json").episodes
+    ] == [200000]
     assert {r["variant"] for r in results} == {"kstar", "dp_ee"}
     assert [s for s, _ in results[0]["evaluations"]] == [4]
     assert (tmp_path / "out" / "main_bars.png").exists()
@@ -303,6 +314,22 @@ def test_reproduce_at_tiny_scale(reproduced):
     _, variant, task, cell_overrides = recipe.cells(cfg)[0]
     again = recipe.run_cell(cfg, "main", variant, task, cell_overrides, 0, tmp_path / "out")
     assert again == results[0] and checkpoint.stat().st_mtime_ns == trained_at  # read back
+    # kept-back seeds: never the first evaluation's, never another range's file overwritten
+    with pytest.raises(ValueError, match=r"keptback_seed=100000 overlaps the first evaluation"):
+        recipe.check_keptback_seeds(reproduce_config([*overrides, "keptback_seed=100000"]))
+    elsewhere = reproduce_config([*overrides, "keptback_seed=300000"])
+    with pytest.raises(ValueError, match=r"holds seeds 200000..200000, but this run asks for "):
+        recipe.run_cell(elsewhere, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+    with pytest.raises(ValueError, match=r"keptback_seed=0: seeds \[0\] are demonstrations"):
+        recipe.run_cell(
+            reproduce_config([*overrides, "keptback_seed=0"]),
+            "main",
+            variant,
+            task,
+            cell_overrides,
+            0,
+            tmp_path / "out",
+        )
     only = recipe.cells(reproduce_config([*overrides, "variants=[dp_ee]"]))
     assert [v for _, v, _, _ in only] == ["dp_ee"]
     with pytest.raises(ValueError, match=r"unknown variants \['dpee'\]"):
