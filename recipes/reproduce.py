@@ -14,7 +14,9 @@ evaluated on ``episodes`` seeded episodes (from seed 100000); with ``keptback_se
 on as many from that seed, into ``<cell>/keptback`` (the numbers to report when the first
 seeds were looked at while choosing settings). Finished cells are kept: a rerun resumes where it
 stopped, and a rerun with more ``episodes`` evaluates finished cells again without retraining.
-Progress goes to the console and ``<out_dir>/reproduce.log``, a line at a time.
+Progress goes to the console and ``<out_dir>/reproduce.log``, a line at a time. With
+``finished_only=true`` nothing trains: the table holds the finished cells and lists the others
+as not run.
 Writes ``<out>/results_<suite>.json``, ``<out>/results_<suite>.md`` (our table beside the
 paper's numbers, docs/method.md §6, KStar's mean gap over DP-EE with a bootstrap interval, and one
 row per cell) and PNG plots, named after the suite, so that suites run one after another into
@@ -116,6 +118,7 @@ SETTINGS = {
     "batch_size": COUNT,
     "episodes": COUNT,
     "keptback_seed": Setting(int, minimum=0, nullable=True),
+    "finished_only": FLAG,
     "eval_every": Setting(int, minimum=0),
     "eval_episodes": COUNT,
     "eval_videos": Setting(int, minimum=0),
@@ -230,14 +233,16 @@ def finished_twin(cfg: DictConfig, identity: tuple, out: Path) -> Path | None:
 
 def run_cell(
     cfg: DictConfig, suite: str, variant: str, task: str, overrides: dict, seed: int, out: Path
-) -> dict:
+) -> dict | None:
     """Train and evaluate one cell, or reuse its result: its own when it finished before, or
     a twin's (`finished_twin`, recorded as ``same_run_as``) since CPU training is
     deterministic. A finished cell evaluated on fewer than ``episodes`` is evaluated again
-    (`reevaluate`), not retrained."""
+    (`reevaluate`), not retrained. None for an unfinished cell when ``finished_only``."""
     folder = cell_folder(out, suite, variant, task, seed)
     result = reused_result(cfg, suite, variant, task, overrides, seed, out, folder)
     if result is None:
+        if cfg.get("finished_only"):
+            return None
         result = trained_result(cfg, suite, variant, task, overrides, seed, folder)
     return with_keptback(cfg, result, folder, out)
 
@@ -454,7 +459,13 @@ def aggregate(results: list[dict]) -> dict:
     return {k: (100 * float(np.mean(v)), 100 * float(np.std(v)), len(v)) for k, v in table.items()}
 
 
-def markdown(summary: dict, results: list[dict], cfg: DictConfig, command_line: list[str]) -> str:
+def markdown(
+    summary: dict,
+    results: list[dict],
+    cfg: DictConfig,
+    command_line: list[str],
+    not_run: list[str] = (),
+) -> str:
     lines = [
         "# Reproduction at CPU scale",
         "",
@@ -490,6 +501,8 @@ def markdown(summary: dict, results: list[dict], cfg: DictConfig, command_line: 
         lines.append("")
         if suite == "main":
             lines += gap_lines(results, tasks)
+    if not_run:
+        lines += ["## Not run", "", *(f"- {cell}" for cell in not_run), ""]
     return "\n".join(lines + cell_lines(results))
 
 
@@ -607,10 +620,14 @@ def main(cfg: DictConfig) -> None:
     out = Path(cfg.out_dir)
     out.mkdir(parents=True, exist_ok=True)
     command_line = list(hydra.core.hydra_config.HydraConfig.get().overrides.task)
-    results = []
+    results, not_run = [], []
     for suite, variant, task, overrides in cells(cfg):
         for seed in cfg.seeds:
             result = run_cell(cfg, suite, variant, task, overrides, seed, out)
+            if result is None:
+                not_run.append(f"{suite} / {variant} / {task} / seed {seed}")
+                log.info(f"{suite:10s} {variant:24s} {task:20s} seed {seed}: not run")
+                continue
             results.append(result)
             kept = result.get("keptback")
             log.info(
@@ -621,7 +638,7 @@ def main(cfg: DictConfig) -> None:
     summary = aggregate(results)
     name = f"results_{cfg.suite}"
     (out / f"{name}.json").write_text(json.dumps(results, indent=1))
-    (out / f"{name}.md").write_text(markdown(summary, results, cfg, command_line))
+    (out / f"{name}.md").write_text(markdown(summary, results, cfg, command_line, not_run))
     for path in plots(results, summary, out):
         log.info(f"plot: {path}")
     log.info(f"table: {out / f'{name}.md'}")

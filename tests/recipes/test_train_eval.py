@@ -330,6 +330,18 @@ def test_reproduce_at_tiny_scale(reproduced):
             0,
             tmp_path / "out",
         )
+    tabulating = reproduce_config([*overrides, "finished_only=true"])  # nothing trains
+    assert (
+        recipe.run_cell(tabulating, "main", variant, task, cell_overrides, 1, tmp_path / "out")
+        is None
+    )
+    assert not (tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed1").exists()
+    assert (
+        recipe.run_cell(tabulating, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+        == again
+    )
+    listed = recipe.markdown({}, [], tabulating, [], ["main / kstar / lift_ball / seed 1"])
+    assert "## Not run\n\n- main / kstar / lift_ball / seed 1" in listed
     only = recipe.cells(reproduce_config([*overrides, "variants=[dp_ee]"]))
     assert [v for _, v, _, _ in only] == ["dp_ee"]
     with pytest.raises(ValueError, match=r"unknown variants \['dpee'\]"):
