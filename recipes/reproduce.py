@@ -451,11 +451,12 @@ def reevaluate(cfg: DictConfig, folder: Path, result: dict) -> dict:
     return result
 
 
-def aggregate(results: list[dict]) -> dict:
-    """(suite, variant, task) -> mean and std of success over seeds."""
+def aggregate(results: list[dict], rate=lambda r: r["success_rate"]) -> dict:
+    """(suite, variant, task) -> mean and std of success over seeds (``rate``: which
+    evaluation's success a result contributes)."""
     table: dict = {}
     for r in results:
-        table.setdefault((r["suite"], r["variant"], r["task"]), []).append(r["success_rate"])
+        table.setdefault((r["suite"], r["variant"], r["task"]), []).append(rate(r))
     return {k: (100 * float(np.mean(v)), 100 * float(np.std(v)), len(v)) for k, v in table.items()}
 
 
@@ -475,6 +476,8 @@ def markdown(
         "(docs/method.md §6).",
         "",
     ]
+    kept = all(r.get("keptback") for r in results)  # then a row per variant on those seeds too
+    kept_summary = aggregate(results, lambda r: r["keptback"]["success_rate"]) if kept else {}
     for suite in dict.fromkeys(k[0] for k in summary):
         variants = list(dict.fromkeys(k[1] for k in summary if k[0] == suite))
         tasks = list(dict.fromkeys(k[2] for k in summary if k[0] == suite))
@@ -484,10 +487,12 @@ def markdown(
             "| variant | " + " | ".join(tasks) + " | mean | paper |",
             "|---|" + "---|" * (len(tasks) + 2),
         ]
-        for variant in variants:
+        rows = [(v, summary, v) for v in variants]
+        rows += [(v, kept_summary, f"{v}, kept-back seeds") for v in variants if kept]
+        for variant, table, label in rows:
             row, means = [], []
             for task in tasks:
-                mean, std, n = summary.get((suite, variant, task), (None, None, 0))
+                mean, std, n = table.get((suite, variant, task), (None, None, 0))
                 row.append("not run" if n == 0 else f"{mean:.1f} ± {std:.1f} (n={n})")
                 if n:
                     means.append(mean)
@@ -497,7 +502,7 @@ def markdown(
             else:
                 paper_text = str(PAPER_ABLATIONS.get(suite, {}).get(variant, "–"))
             mean_text = f"{np.mean(means):.1f}" if means else "not run"
-            lines.append(f"| {variant} | " + " | ".join(row) + f" | {mean_text} | {paper_text} |")
+            lines.append(f"| {label} | " + " | ".join(row) + f" | {mean_text} | {paper_text} |")
         lines.append("")
         if suite == "main":
             lines += gap_lines(results, tasks)

@@ -288,6 +288,7 @@ def test_reproduce_at_tiny_scale(reproduced):
     assert "main       kstar" in printed and "main       dp_ee" in printed
     table = (tmp_path / "out" / "results_main.md").read_text()
     assert "| kstar |" in table and "| dp_ee |" in table and "lift_ball 98.7" in table
+    assert "| kstar, kept-back seeds |" in table and "| dp_ee, kept-back seeds |" in table
     assert "KStar minus DP-EE, mean over 1 task:" in table
     assert "KStar minus DP-EE on the kept-back seeds, mean over 1 task:" in table
     assert "One training seed on lift_ball:" in table
