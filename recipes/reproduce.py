@@ -379,12 +379,13 @@ def check_keptback_seeds(cfg: DictConfig) -> None:
 
 def with_keptback(cfg: DictConfig, result: dict, folder: Path, out: Path) -> dict:
     """The cell's result with its evaluation on the kept-back seeds (``keptback_seed``), added
-    and saved when the run asks for one and the result lacks it."""
+    and saved when the run asks for one and the result lacks it (one on more episodes from the
+    same seed is kept, as the first evaluation is)."""
     first = cfg.get("keptback_seed")
     if first is None:
         return result
     recorded = result.get("keptback") or {}
-    if recorded.get("first_seed") == first and recorded.get("episodes") == cfg.episodes:
+    if recorded.get("first_seed") == first and recorded.get("episodes", 0) >= cfg.episodes:
         return result
     origin = result.get("same_run_as")
     trained = out / origin if origin else folder  # a twin's checkpoint is its origin's
