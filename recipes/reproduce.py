@@ -328,10 +328,15 @@ def reused_result(
     return result
 
 
+def observed(cfg: DictConfig):
+    """What the run's policies observe: the preset's observation under the ``model`` overrides."""
+    return preset_config(cfg.preset, plain(cfg.get("model"))).observation
+
+
 def store_path(cfg: DictConfig, task: str, demos: int) -> Path:
     """Where a cell's demonstrations live: one store per task, count and preset, and per zoom
     (the run's ``model`` overrides can zoom a camera, which changes what is recorded)."""
-    observation = preset_config(cfg.preset, plain(cfg.get("model"))).observation
+    observation = observed(cfg)
     suffix = "" if cfg.preset == "cpu" else f"_{cfg.preset}"
     suffix += "".join(f"_zoom-{camera}{factor:g}" for camera, factor in observation.zoom)
     return Path(cfg.data_dir) / f"{task}_{demos}{suffix}.zarr"
@@ -340,7 +345,7 @@ def store_path(cfg: DictConfig, task: str, demos: int) -> Path:
 def demonstrations(cfg: DictConfig, task: str, demos: int) -> Path:
     """The cell's store (`store_path`), collected (or completed) with what the preset's
     policies observe; cells of one task and preset share it."""
-    observation = preset_config(cfg.preset, plain(cfg.get("model"))).observation
+    observation = observed(cfg)
     store = store_path(cfg, task, demos)
     store.parent.mkdir(parents=True, exist_ok=True)
     log.info("%s: %d demonstrations in %s", task, demos, store)
@@ -348,17 +353,24 @@ def demonstrations(cfg: DictConfig, task: str, demos: int) -> Path:
     return store
 
 
-def evaluation(cfg: DictConfig, task: str, checkpoint: Path, folder: Path) -> dict:
-    """The summary of a checkpoint on ``cfg.episodes`` seeded episodes, with each episode's
-    outcome (for the bootstrap interval of the gap between policies)."""
+def evaluation(
+    cfg: DictConfig, task: str, checkpoint: Path, folder: Path, first_seed: int = EVAL_SEED_OFFSET
+) -> dict:
+    """The summary of a checkpoint on ``cfg.episodes`` seeded episodes from ``first_seed``,
+    with each episode's outcome (for the bootstrap interval of the gap between policies)."""
     report = evaluate(
         load_policy(checkpoint),
         task,
         cfg.episodes,
+        first_seed=first_seed,
         video_episodes=0,
         out_dir=folder,
         workers=cfg.workers,
     )
+    return summarised(report)
+
+
+def summarised(report: EvaluationReport) -> dict:
     return {**report.summary(), "outcomes": [e.success for e in report.episodes]}
 
 
@@ -429,17 +441,11 @@ def keptback_evaluation(cfg: DictConfig, task: str, trained: Path, store: Path) 
         log.info(
             "%s: evaluating %s on the kept-back seeds %d..%d", task, trained, first, wanted[-1]
         )
-        report = evaluate(
-            load_policy(trained / "final.pt"),
-            task,
-            episodes,
-            first_seed=first,
-            video_episodes=0,
-            out_dir=trained / "keptback",
-            workers=cfg.workers,
-        )
-    outcomes = [e.success for e in report.episodes]
-    return {**report.summary(), "first_seed": first, "outcomes": outcomes}
+        return {
+            **evaluation(cfg, task, trained / "final.pt", trained / "keptback", first),
+            "first_seed": first,
+        }
+    return {**summarised(report), "first_seed": first}
 
 
 def reevaluate(cfg: DictConfig, folder: Path, result: dict) -> dict:
