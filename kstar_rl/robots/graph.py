@@ -150,16 +150,27 @@ class RobotGraph:
         or NumPy arrays (an env's few rows: a torch operation's fixed cost dominates there)."""
         p = joint_positions
         if isinstance(p, np.ndarray):
-            xp, (scale, offset, one_hot) = np, self._constants_for(p.dtype)
-        else:
-            xp, (scale, offset), one_hot = torch, self._to_unit.to(p), self._arm_one_hot.to(p)
+            return self._numpy_step_features(p)
+        (scale, offset), one_hot = self._to_unit.to(p), self._arm_one_hot.to(p)
         normalised = p * scale + offset  # 2 (p - lo) / (hi - lo) - 1 as one multiply-add
         diff = p[..., :, None, :] - p[..., None, :, :]  # [..., T, N, N, 3]
         # sqrt with a zero-safe gradient on the diagonal (a joint's distance to itself).
         squared = (diff * diff).sum(-1)
-        distances = xp.where(squared > 0, xp.sqrt(squared.clip(min=1e-20)), 0.0)
-        one_hot = xp.broadcast_to(one_hot, (*p.shape[:-1], 2))
-        return xp.concatenate([normalised, distances, one_hot], -1)
+        distances = torch.where(squared > 0, squared.clip(min=1e-20).sqrt(), 0.0)
+        one_hot = one_hot.broadcast_to((*p.shape[:-1], 2))
+        return torch.cat([normalised, distances, one_hot], -1)
+
+    def _numpy_step_features(self, p: np.ndarray) -> np.ndarray:
+        """`step_features` in NumPy, written into one array: no gradient to guard, so no
+        zero-safe sqrt, and no broadcast or concatenation of the parts (an env step's call)."""
+        scale, offset, one_hot = self._constants_for(p.dtype)
+        n = p.shape[-2]
+        out = np.empty((*p.shape[:-1], 5 + n), p.dtype)
+        out[..., :3] = p * scale + offset
+        diff = p[..., :, None, :] - p[..., None, :, :]
+        np.sqrt((diff * diff).sum(-1), out=out[..., 3 : 3 + n])
+        out[..., 3 + n :] = one_hot
+        return out
 
     def _constants_for(self, dtype: np.dtype) -> tuple[np.ndarray, ...]:
         """The NumPy scale, offset and arm one-hot in ``dtype``, converted once per dtype."""

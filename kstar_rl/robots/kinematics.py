@@ -125,8 +125,10 @@ class Kinematics:
     def joint_positions_numpy(self, joint_angles: np.ndarray) -> np.ndarray:
         """``[..., n_joints]`` NumPy angles -> ``[..., n_joints, 3]`` world joint positions in
         NumPy: the graph transform's per-step FK, without the TCP outputs or torch tensors."""
-        transforms = self.flat.numpy(joint_angles.reshape(-1, self.robot.n_joints))
-        return self._split(transforms, joint_angles.shape[:-1], _numpy_permute)[0]
+        n = self.robot.n_joints
+        transforms = self.flat.numpy(joint_angles.reshape(-1, n))
+        # the joint frames' translations only: the TCP fields of `_split` are not read here
+        return transforms[:n, :, :3, 3].transpose(1, 0, 2).reshape(*joint_angles.shape[:-1], n, 3)
 
     def _split(self, transforms, batch: tuple, permute) -> tuple:
         """``[joint frames + TCP frames, B, 4, 4]`` -> the `FKResult` fields, torch or NumPy."""

@@ -70,44 +70,45 @@ class RobotGraphFeatures(Transform):
                 f"got {tuple(joint_angles.shape)}"
             )
         kinematics = self.kinematics.on(joint_angles.device)
-        # an env's few rows go through NumPy (FK and features), whose operations cost ~1 us
-        # where torch's cost ~5-10 us; a batch, a GPU or a gradient stays in torch
+        # an env's few rows go through NumPy (FK, features and the carry's comparison), whose
+        # operations cost ~1 us where torch's cost ~5-10 us; a batch, a GPU or a gradient
+        # stays in torch
         in_numpy = (
             joint_angles.device.type == "cpu"
             and not joint_angles.requires_grad
-            and joint_angles[..., 0].numel() <= NUMPY_ROWS
+            and joint_angles.numel() <= NUMPY_ROWS * expected[1]  # rows of [..., T]
         )
-
-        def features(angles: torch.Tensor):
-            if in_numpy:
-                return self.graph.step_features(kinematics.joint_positions_numpy(angles.numpy()))
-            return self.graph.step_features(kinematics(angles).joint_positions)
-
-        key = (torch.is_inference_mode_enabled(), in_numpy)
+        angles = joint_angles.numpy() if in_numpy else joint_angles
+        key = (torch.is_inference_mode_enabled(), in_numpy, joint_angles.device)
         carried = self._carried
-        if (
-            carried is not None
-            and self.graph.timesteps > 1
-            and carried[0] == key
-            and carried[1].shape == joint_angles.shape
-            and carried[1].device == joint_angles.device
-            and torch.equal(carried[1][..., 1:, :], joint_angles[..., :-1, :])
-        ):
+        if carried is not None and self._slid_by_one(carried, key, angles):
             xp = np if in_numpy else torch
-            steps = xp.concatenate(
-                [carried[2][..., 1:, :, :], features(joint_angles[..., -1:, :])], -3
-            )
+            newest = self._features(angles[..., -1:, :], kinematics)
+            steps = xp.concatenate([carried[2][..., 1:, :, :], newest], -3)
         else:
-            steps = features(joint_angles)
+            steps = self._features(angles, kinematics)
         if not joint_angles.requires_grad:
-            self._carried = (
-                key,
-                joint_angles.detach().clone(),
-                steps if in_numpy else steps.detach(),
-            )
+            kept = angles.copy() if in_numpy else angles.detach().clone()
+            # into __dict__: `nn.Module.__setattr__`'s checks cost ~6 us a call
+            self.__dict__["_carried"] = (key, kept, steps if in_numpy else steps.detach())
         nodes = steps.reshape(*steps.shape[:-3], -1, steps.shape[-1])
-        nodes = torch.from_numpy(np.ascontiguousarray(nodes)) if in_numpy else nodes
+        nodes = torch.from_numpy(nodes) if in_numpy else nodes
         return nodes.to(joint_angles.dtype)
+
+    def _features(self, angles, kinematics: Kinematics):
+        """``[..., t, n_joints]`` angles (NumPy or torch) -> ``[..., t, N, D]`` step features."""
+        if isinstance(angles, np.ndarray):
+            return self.graph.step_features(kinematics.joint_positions_numpy(angles))
+        return self.graph.step_features(kinematics(angles).joint_positions)
+
+    def _slid_by_one(self, carried: tuple, key: tuple, angles) -> bool:
+        """Whether ``angles`` is the carried history moved on by one keyframe (bit for bit)."""
+        if self.graph.timesteps == 1 or carried[0] != key or carried[1].shape != angles.shape:
+            return False
+        older, previous = angles[..., :-1, :], carried[1][..., 1:, :]
+        if isinstance(angles, np.ndarray):
+            return bool((older == previous).all())
+        return torch.equal(older, previous)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
         return self._call(tensordict_reset)
