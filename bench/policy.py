@@ -16,7 +16,9 @@ training steps' arithmetic is counted (`FlopCounterMode`): the KStar / DP-EE rat
 the floor of the training-time ratio for the same model at the same efficiency.
 
 Rows are timed round-robin (one call of each, repeated), so a slow spell of a shared machine
-hits every row alike, and the ratios the targets name are printed against them.
+hits every row alike, and the ratios the targets name are printed against them. The graph
+transform is timed twice: as a row of its own, and inside KStar's keyframe calls on a history
+sliding by one keyframe per call, where an evaluation runs it.
 
 The ``image_cpu`` preset as it trains, with each vision encoder (the ViT and the keypoint
 CNN): ms per keyframe at its 10 DDIM steps, and the real training loop's step (`build_run` /
@@ -168,6 +170,36 @@ def graph_calls() -> dict:
     return {"graph sliding": sliding, "graph unseen": unseen}
 
 
+def graph_in_actor_ms(repeats: int) -> tuple[float, float]:
+    """(median ms of the graph transform inside `KStarActor`'s keyframe calls, median ms of
+    those calls): the transform where an evaluation runs it, after the previous keyframe's
+    denoising, on a history sliding by one keyframe per call."""
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu()).eval()
+    actor = KStarActor(model, steps=10, sampler="ddim")
+    one = policy_batch(batch=1).select("observation")
+    stream = policy_batch(batch=1, history=repeats + 12)["observation", "joint_pos"][0]
+    features, inside = model.graph_features, []
+    node_features = features.node_features
+
+    def timed(angles):
+        start = time.perf_counter()
+        nodes = node_features(angles)
+        inside.append((time.perf_counter() - start) * 1e3)
+        return nodes
+
+    features.node_features, whole = timed, []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for t in range(repeats + 10):
+            observation = one.clone()
+            observation["observation", "joint_pos"] = stream[t : t + 3][None]
+            start = time.perf_counter()
+            actor(observation)
+            whole.append((time.perf_counter() - start) * 1e3)
+    del features.node_features
+    return statistics.median(inside[10:]), statistics.median(whole[10:])
+
+
 def flop_table(calls: dict, ms: dict) -> None:
     """The arithmetic of one low-dim training step (forward and backward, counted by
     `FlopCounterMode`) per policy, and its KStar / DP-EE ratio: the floor of the time ratio
@@ -233,6 +265,11 @@ def low_dim_tables(repeats: int, threads: int, image: bool, compiled: bool) -> N
     )
     print(f"\nRobotGraphFeatures on a history it has not seen (3 FK timesteps): "
           f"{ms['graph unseen']:.2f} ms")  # fmt: skip
+    inside, keyframe = graph_in_actor_ms(repeats)
+    print(
+        f"RobotGraphFeatures inside KStarActor's keyframe call (sliding history, batch 1, 10 "
+        f"DDIM steps): {inside:.2f} ms of {keyframe:.1f} ms"
+    )
     if compiled:
         print(
             f"KStarActor(compile=True), 10 DDIM steps, batch 1: KStar "
