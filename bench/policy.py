@@ -268,7 +268,9 @@ def low_dim_tables(repeats: int, threads: int, image: bool, compiled: bool) -> N
     inside, keyframe = graph_in_actor_ms(repeats)
     print(
         f"RobotGraphFeatures inside KStarActor's keyframe call (sliding history, batch 1, 10 "
-        f"DDIM steps): {inside:.2f} ms of {keyframe:.1f} ms"
+        f"DDIM steps): {inside:.2f} ms of {keyframe:.1f} ms (target <= 0.3 ms: "
+        f"{'met' if inside <= 0.3 else 'not met'}; the row above runs right after TorchRL's "
+        "training step in the round-robin, from cold caches)"
     )
     if compiled:
         print(
