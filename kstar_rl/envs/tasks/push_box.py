@@ -66,10 +66,12 @@ class PushBox(Task):
         set_mocap_pose(
             model, data, "target_area", f.to_world([*TARGET_CENTRE, 0.0006]), f.quaternion()
         )
+        # the success patch's centre, fixed for the episode (the check runs every control step)
+        self._patch = f.to_world([*TARGET_CENTRE, 0.0])
 
     def success(self, model, data):
         box = self._body_ids[0]
-        patch = self.frame.to_world([*TARGET_CENTRE, 0.0])
+        patch = self._patch
         resting = data.xpos[box, 2] < self.table_height + 2 * BOX_HALF[2]
         return resting and rectangles_overlap(
             data.xpos[box],
