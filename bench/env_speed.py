@@ -1,7 +1,7 @@
 """Simulation speed of each task scene: raw mj_step rate vs the env's dense step, keyframe
 step wall time, and render time per camera.
 
-    python bench/env_speed.py [--tasks lift_ball push_box]
+    python bench/env_speed.py [--tasks lift_ball push_box] [--dense-steps 300] [--dense-only]
 
 Two ratios per mode, against the targets of docs/performance.md (dense <= 1.25x, keyframe
 <= 1.3x): env wall time over the raw ``mj_step`` time of the same number of physics steps in
@@ -121,7 +121,14 @@ def render_ms(task: str, size: int, repeats: int = 20) -> dict[str, float]:
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--tasks", nargs="*", default=OWN_TASKS)
+    parser.add_argument("--dense-only", action="store_true", help="only dense vs own physics")
+    parser.add_argument("--dense-steps", type=int, default=300)
     args = parser.parse_args()
+    if args.dense_only:
+        print("| task | dense vs own physics (target <= 1.25x) |\n|---|---|")
+        for task in args.tasks:
+            print(f"| {task} | {dense_step_rate(task, args.dense_steps)[1]:.2f}x |")
+        return
     print("\n### Physics and env step rates\n")
     print(
         "| task | raw mj_step / s | dense physics steps / s | dense vs raw | dense vs own "
@@ -133,7 +140,7 @@ def main():
         env = BimanualEnv(task)
         raw = raw_step_rate(env)
         env.close()
-        dense, dense_own = dense_step_rate(task)
+        dense, dense_own = dense_step_rate(task, args.dense_steps)
         times, keyframe_rate, keyframe_own = keyframe_steps(task)
         print(
             f"| {task} | {raw:,.0f} | {dense:,.0f} | {raw / dense:.2f}x | {dense_own:.2f}x | "
