@@ -9,6 +9,11 @@ the decompression, was 90% of lazy sampling (docs/performance.md, "Lazy image re
 synchronous `_decode_sync` (Zarr's `SupportsSyncCodec` protocol): the same codecs in the same
 order, the checksum verified as before, about 9x faster for a batch of frames.
 
+The chain the library writes (kstar_rl/data/encoding.py: bytes in native order, Blosc, CRC-32C)
+is decoded without Zarr's buffer wrappers: the checksum checked by the same CRC-32C library,
+the bytes decompressed by the same Blosc (numcodecs), half the time of a frame's decode through
+the codec objects (32 -> 15 us, docs/performance.md). Any other chain goes through the codecs.
+
 It applies only where that is the whole story: Zarr v3 metadata, a local store, a regular grid
 chunked along axis 0 alone, and codecs that all decode synchronously (no sharding). Anything
 else (remote stores, Zarr v2, other layouts) gets ``None`` from `SyncChunkDecoder.of` and keeps
@@ -18,10 +23,14 @@ Zarr's own path.
 from __future__ import annotations
 
 import os
+import sys
 
+import google_crc32c
 import numpy as np
 import zarr
+from numcodecs import blosc
 from zarr.abc.codec import ArrayArrayCodec, ArrayBytesCodec, BytesBytesCodec, SupportsSyncCodec
+from zarr.codecs import BloscCodec, BytesCodec, Crc32cCodec, Endian
 from zarr.core.buffer import default_buffer_prototype
 from zarr.core.chunk_grids import RegularChunkGrid
 from zarr.core.metadata.v3 import ArrayV3Metadata
@@ -56,6 +65,7 @@ class SyncChunkDecoder:
             chain.append((codec, spec))
             spec = codec.resolve_metadata(spec)
         self._chain = chain[::-1]
+        self._blosc_with_checksum = _is_blosc_with_checksum(metadata.codecs)
 
     @classmethod
     def of(cls, array: zarr.Array) -> SyncChunkDecoder | None:
@@ -86,11 +96,27 @@ class SyncChunkDecoder:
                 data = file.read()
         except FileNotFoundError:
             return np.full((stop, *self.chunk_shape[1:]), self.fill_value, dtype=self.dtype)
-        decoded = self._prototype.buffer.from_bytes(data)
-        for codec, spec in self._chain:
-            decoded = codec._decode_sync(decoded, spec)
-        block = decoded.as_numpy_array().reshape(self.chunk_shape)
+        if self._blosc_with_checksum:
+            block = self._blosc_chunk(data)
+        else:
+            decoded = self._prototype.buffer.from_bytes(data)
+            for codec, spec in self._chain:
+                decoded = codec._decode_sync(decoded, spec)
+            block = decoded.as_numpy_array().reshape(self.chunk_shape)
         return block[:stop] if stop < self.step else block
+
+    def _blosc_chunk(self, data: bytes) -> np.ndarray:
+        """A chunk of the bytes -> Blosc -> CRC-32C chain: what Zarr's three codecs do, in
+        one step (the stored checksum is the CRC-32C of the compressed bytes, little-endian,
+        appended; a mismatch raises as Zarr's codec does)."""
+        body = memoryview(data)[:-4]
+        stored, computed = data[-4:], np.uint32(google_crc32c.value(body)).tobytes()
+        if computed != stored:
+            raise ValueError(
+                f"Stored and computed checksum do not match. Stored: {stored!r}. "
+                f"Computed: {computed!r}."
+            )
+        return np.frombuffer(blosc.decompress(body), dtype=self.dtype).reshape(self.chunk_shape)
 
     def rows_of(self, rows: np.ndarray) -> np.ndarray:
         """``array[rows]`` for sorted, unique, in-range ``rows`` of a one-row-chunk array."""
@@ -98,3 +124,16 @@ class SyncChunkDecoder:
         for i, row in enumerate(rows.tolist()):
             out[i] = self.chunk(row)[0]
         return out
+
+
+def _is_blosc_with_checksum(codecs) -> bool:
+    """Whether ``codecs`` are exactly bytes (native byte order) -> Blosc -> CRC-32C."""
+    if len(codecs) != 3:
+        return False
+    as_bytes, compressor, checksum = codecs
+    return (
+        isinstance(as_bytes, BytesCodec)
+        and as_bytes.endian in (None, Endian(sys.byteorder))
+        and isinstance(compressor, BloscCodec)
+        and isinstance(checksum, Crc32cCodec)
+    )

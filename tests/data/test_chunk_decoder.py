@@ -84,3 +84,23 @@ def test_zarrs_own_path_is_kept_where_the_decoder_does_not_apply(tmp_path):
     reader = ChunkedReader(1 << 20)
     rows = np.array([1, 6])
     np.testing.assert_array_equal(reader.read("s", sharded, rows), sharded.oindex[rows])
+
+
+def test_the_librarys_chain_and_any_other_decode_alike(root):
+    """The library's bytes -> Blosc -> CRC-32C chain is decoded in one step, another chain
+    (Zarr's default zstd, no checksum; big-endian bytes) through the codecs: both as Zarr."""
+    data = np.random.default_rng(1).random((9, 4, 3)).astype(np.float32)
+    ours = _array(root, "depth", data, 2)
+    default = root.create_array("plain", shape=data.shape, chunks=(2, 4, 3), dtype=data.dtype)
+    big = root.create_array(
+        "big", shape=data.shape, chunks=(2, 4, 3), dtype=data.dtype,
+        serializer=zarr.codecs.BytesCodec(endian="big"),
+        compressors=compressors("depth", data.dtype, data.shape[1:]),
+    )  # fmt: skip
+    default[:], big[:] = data, data
+    direct = [SyncChunkDecoder.of(a)._blosc_with_checksum for a in (ours, default, big)]
+    assert direct == [True, False, False]
+    for array in (ours, default, big):
+        decoder = SyncChunkDecoder.of(array)
+        decoded = np.concatenate([decoder.chunk(c) for c in range(5)])
+        np.testing.assert_array_equal(decoded, data)
