@@ -44,7 +44,7 @@ SETTINGS = {
     "image_size": Setting(int, minimum=8),
     "depth": FLAG,
     "points": FLAG,
-    "zoom": Setting(dict),
+    "zoom": Setting(dict, nullable=True),
     "progress": FLAG,
     "keep_arm_contact": FLAG,
     "backend": Setting(str, choices=("local", "ray")),

@@ -13,8 +13,8 @@ cameras: []           # e.g. [front, overhead]; none: low-dim observations only
 image_size: 128
 depth: false          # metric depth images
 points: false         # world-frame point images (the vision encoder's point channels)
-zoom: {}              # {camera: factor}: that camera's centre crop of 1/factor of its field
-                      # (with a preset too), e.g. +zoom.overhead=2
+zoom: null            # {camera: factor}: that camera's centre crop of 1/factor of its field
+                      # (with a preset too), e.g. 'zoom={front:2,overhead:2}' or +zoom.overhead=2
 progress: true
 keep_arm_contact: false  # an expert episode whose arms touched is refused like a failure
 imports: []           # modules that register tasks, robots or encoders (docs/extending.md)

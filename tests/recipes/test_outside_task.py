@@ -101,3 +101,23 @@ def test_without_the_plugin_the_task_is_refused_by_name(monkeypatch):
         check_settings({"imports": ["no_such_plugin_module"]}, rules, "collect_demos")
     # a module that failed is not handed to workers
     assert "no_such_plugin_module" not in os.environ.get(IMPORTS_VARIABLE, "")
+
+
+def test_collect_demos_takes_the_zoom_as_a_dict_or_key_by_key():
+    """``'zoom={front:2,overhead:2}'`` (reproduce's spelling) and ``+zoom.front=2`` both
+    compose, and both pass the recipe's settings check."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    path = ROOT / "recipes" / "collect_demos.py"
+    spec = importlib.util.spec_from_file_location("collect_demos", path)
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    spellings = (["zoom={front:2,overhead:2}"], ["+zoom.front=2", "+zoom.overhead=2"], [])
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        for overrides in spellings:
+            cfg = compose("collect_demos", overrides=overrides)
+            settings = OmegaConf.to_container(cfg)
+            settings.pop("hydra", None)
+            check_settings(settings, recipe.SETTINGS, "collect_demos")
+            assert cfg.zoom == ({"front": 2, "overhead": 2} if overrides else None)
