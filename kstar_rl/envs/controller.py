@@ -105,8 +105,7 @@ class KeyframeController:
         self._finger_index = np.array([self.finger_qpos[a] for a in robot.arm_names])
         self._finger_closed, self._finger_span = np.array(closed), np.array(opened) - closed
         self._finger_count = self._finger_index.shape[1]
-        # every arm's finger actuators in one index, [n_arms, n_fingers] as the tables above
-        self._finger_ctrl = np.concatenate([self.finger_actuators[a] for a in robot.arm_names])
+        self._finger_ctrl = [(self.finger_actuators[a], a) for a in robot.arm_names]
         # slices where the indices are contiguous: the per-step reads and writes are views
         self.qpos_rows = contiguous(self.qpos_index)
         self.qvel_rows = contiguous(self.qvel_index)
@@ -134,19 +133,9 @@ class KeyframeController:
             self.set_grippers(openings)
 
     def set_grippers(self, openings) -> None:
-        """Finger servo targets for opening fractions [n_arms] in [0, 1] (0 closed, 1 open):
-        `BimanualRobot.gripper_positions` of every arm in one array operation."""
-        values = np.asarray(openings, dtype=np.float64)
-        if values.shape != (len(self._finger_closed),) or not all(
-            0.0 <= v <= 1.0 for v in values.tolist()
-        ):
-            raise ValueError(
-                f"gripper openings must be {len(self._finger_closed)} values in [0, 1], got "
-                f"{np.asarray(openings).tolist()!r}"
-            )
-        self.data.ctrl[self._finger_ctrl] = (
-            self._finger_closed + values[:, None] * self._finger_span
-        ).ravel()
+        ctrl = self.data.ctrl
+        for (actuators, arm), opening in zip(self._finger_ctrl, openings, strict=True):
+            ctrl[actuators] = self.robot.gripper_positions(arm, float(opening))
 
     # -- execution -------------------------------------------------------------------------
     def execute_keyframe(
