@@ -165,7 +165,7 @@ class RobotGraph:
         zero-safe sqrt, and no broadcast or concatenation of the parts (an env step's call)."""
         scale, offset, one_hot = self._constants_for(p.dtype)
         n = p.shape[-2]
-        out = np.empty((*p.shape[:-1], 5 + n), p.dtype)
+        out = np.empty((*p.shape[:-1], self.feature_dim), p.dtype)  # position, distances, arm
         out[..., :3] = p * scale + offset
         diff = p[..., :, None, :] - p[..., None, :, :]
         np.sqrt((diff * diff).sum(-1), out=out[..., 3 : 3 + n])
