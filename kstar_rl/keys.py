@@ -18,9 +18,13 @@ GRIPPER = "gripper"
 TCP_POSE = "tcp_pose"
 OBJECT_STATE = "object_state"
 GRIPPER_COMMAND = "gripper_command"
+# the joints the controller's IK solved for the keyframe being executed (FK of them is the
+# commanded pose wherever IK succeeded): the kinematic module's target with commanded labels
+JOINT_COMMAND = "joint_command"
 TIME = "time"
 EPISODE = "episode"  # a store frame's episode index (computed; TorchRL's trajectory key)
 KEYFRAME_ENDS = "keyframe_ends"  # a dense trajectory's keyframe boundaries (and the store's)
+JOINT_GOALS = "joint_goals"  # a dense trajectory's IK solution per step ([steps, n_joints])
 
 # image modalities: (modality, camera) keys
 RGB = "rgb"
@@ -33,7 +37,7 @@ TEXT_FEATURES = "text_features"  # the instruction's feature
 # training windows
 HISTORY_IS_PAD = "history_is_pad"
 ACTION_IS_PAD = "action_is_pad"
-TARGET_JOINT_POS = "target_joint_pos"  # the joint angles at the target keyframes
+TARGET_JOINT_POS = "target_joint_pos"  # the joint angles of the target keyframes' labels
 
 # the env's info entries per step
 SUCCESS = "success"

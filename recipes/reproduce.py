@@ -124,6 +124,7 @@ SETTINGS = {
     "eval_videos": Setting(int, minimum=0),
     "workers": COUNT,
     "anchor_last": FLAG,
+    "joint_target": Setting(str, choices=["label", "measured"]),
     "start_weight": Setting(float),
     "progress": FLAG,
     "data_dir": Setting(str),
@@ -202,6 +203,7 @@ TRAINING_KEYS = {
     "steps": None,
     "batch_size": None,
     "anchor_last": False,
+    "joint_target": "measured",  # what cells trained before the setting existed used
     "start_weight": 1.0,
     "preset": "cpu",
     "model": {},
@@ -276,6 +278,7 @@ def trained_result(
         eval_episodes=cfg.eval_episodes,
         eval_videos=cfg.eval_videos,
         anchor_last=cfg.anchor_last,
+        joint_target=cfg.joint_target,
         start_weight=cfg.start_weight,
         model=merged_model(cfg, overrides),
     )

@@ -35,6 +35,7 @@ def keyframe_replay_buffer(
     held_out: tuple[int, ...] = (),
     only: tuple[int, ...] | None = None,
     image_history: bool = True,
+    joint_target: str = "label",
 ) -> TensorDictReplayBuffer:
     """A replay buffer whose ``sample()`` is a batch of keyframe windows.
 
@@ -49,7 +50,9 @@ def keyframe_replay_buffer(
     episode indices never sampled; ``only``: sample just these (a validation split).
     ``image_history=False``: images of the anchor keyframe only (``[B, 1, ...]``), read at that
     frame alone (the storage's `ZarrStorage.image_column`): what the policy's vision encoder
-    reads, at a seventh of the image reads of a window.
+    reads, at a seventh of the image reads of a window. ``joint_target``: ``"label"`` (joints
+    whose FK is the action label: the store's ``joint_command`` with commanded labels) or
+    ``"measured"`` (the joints reached), see `kstar_rl.data.windows`.
     """
     if not isinstance(storage, ZarrStorage):
         storage = ZarrStorage(storage, mode="r", cache=cache)
@@ -83,6 +86,7 @@ def keyframe_replay_buffer(
                 observation_keys,
                 action_source=action_source,
                 image_history=image_history,
+                joint_target=joint_target,
             ),
             *(transforms or []),
         ),

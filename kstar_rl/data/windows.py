@@ -26,6 +26,13 @@ end, and every command runs for 25 frames or more). ``"measured"`` is the TCP po
 there, with the gripper command: equal to the command in free motion, but short of it wherever
 a hand presses on something (push_box's strokes end ~3 cm short of their targets, and a policy
 that replays reached poses pushes with no force).
+
+Joint targets (``joint_target``): ``"label"`` (default) are joints whose forward kinematics is
+the action label: with commanded labels the store's ``joint_command`` read at the same lagged
+frame as the command (the IK solution the controller executed for it), with measured labels the
+joints measured at the target keyframe. ``"measured"`` is always the measured joints, which
+miss a commanded label wherever a hand presses on something (kept for comparison: docs/results/
+kinematic_targets.md).
 """
 
 from __future__ import annotations
@@ -46,6 +53,7 @@ from kstar_rl.keys import (
     GRIPPER_COMMAND,
     HISTORY_IS_PAD,
     IMAGE_MODALITIES,
+    JOINT_COMMAND,
     JOINT_POS,
     OBSERVATION,
     TARGET_JOINT_POS,
@@ -53,6 +61,7 @@ from kstar_rl.keys import (
 )
 
 ACTION_SOURCES = ("command", "measured")
+JOINT_TARGETS = ("label", "measured")
 COMMAND_LAG = 8  # frames (0.16 s at 50 Hz): > the keyframe rule's offset, < any command's length
 
 
@@ -248,8 +257,13 @@ class KeyframeWindow(Transform):
         action_source: str = "command",
         command_key: NestedKey = ACTION,
         image_history: bool = True,
+        joint_target: str = "label",
+        joint_command_key: NestedKey = JOINT_COMMAND,
     ):
         super().__init__(in_keys=[], out_keys=[])
+        if joint_target not in JOINT_TARGETS:
+            raise ValueError(f"joint_target must be one of {JOINT_TARGETS}, got {joint_target!r}")
+        self.joint_target, self.joint_command_key = joint_target, joint_command_key
         self.image_history = bool(image_history)
         if history < 0 or chunk < 1:
             raise ValueError(f"history must be >= 0 and chunk >= 1, got {history}, {chunk}")
@@ -281,8 +295,16 @@ class KeyframeWindow(Transform):
             if self.action_source == "command"
             else (self.pose_key, self.gripper_key)
         )
+        present = set(tensordict.keys(include_nested=True))
+        if self.reads_joint_command and self.joint_command_key not in present:
+            raise KeyError(
+                f"window frames lack {self.joint_command_key!r}, the joints the controller's IK "
+                "solved for each command (the kinematic target of commanded labels); the store "
+                "predates it: collect it again (recipes/collect_demos.py) or train with "
+                "joint_target='measured'"
+            )
         for key in (*action_keys, self.joint_key, *self.observation_keys):
-            if key not in tensordict.keys(include_nested=True):
+            if key not in present:
                 raise KeyError(
                     f"window frames lack {key!r} (have {sorted(map(str, tensordict.keys()))})"
                 )
@@ -296,8 +318,9 @@ class KeyframeWindow(Transform):
             if group in tensordict.keys():
                 images = tensordict.get(group)[:, past if self.image_history else anchor]
                 observation.set(group, images)
+        commanded = slice(self.history + 1 + self.chunk, None)
         if self.action_source == "command":  # [B, m, 8 * arms], as sent
-            action = tensordict.get(self.command_key)[:, self.history + 1 + self.chunk :]
+            action = tensordict.get(self.command_key)[:, commanded]
         else:
             pose = tensordict.get(self.pose_key)[:, future]  # [B, m, arms, 7]
             gripper = tensordict.get(self.gripper_key)[:, future].to(pose.dtype)  # [B, m, arms]
@@ -306,11 +329,19 @@ class KeyframeWindow(Transform):
             {
                 OBSERVATION: observation,
                 self.out_action_key: action,
-                self.out_joint_key: tensordict.get(self.joint_key)[:, future],
+                self.out_joint_key: tensordict.get(self.joint_command_key)[:, commanded]
+                if self.reads_joint_command
+                else tensordict.get(self.joint_key)[:, future],
             },
             batch_size=tensordict.shape[:1],
         )
         return out
+
+    @property
+    def reads_joint_command(self) -> bool:
+        """Whether the joint targets come from the store's ``joint_command`` (commanded labels
+        with ``joint_target="label"``)."""
+        return self.action_source == "command" and self.joint_target == "label"
 
     def _call(self, next_tensordict: TensorDictBase) -> TensorDictBase:
         raise RuntimeError(

@@ -65,6 +65,9 @@ class ExecutionReport:
     stopped_early: bool = False
     self_collision: bool = False  # any contact between the two arms
     table_collision: bool = False  # any contact between an arm and the table
+    # [n_joints] the joints this step drives toward: the IK solution of the keyframe (an arm
+    # whose IK failed keeps its starting joints), or a dense step's joint targets
+    joint_goal: np.ndarray | None = None
 
 
 def minimum_jerk(t: np.ndarray | float) -> np.ndarray | float:
@@ -155,8 +158,8 @@ class KeyframeController:
         # a soft pull only helps a redundant arm choose; on a 6-joint arm it fights the pose
         pull = posture if self.redundant else None
         result = self.ik.solve(targets, start, seed=posture, posture=pull)
-        report = ExecutionReport(ik_failure=~result.success)
         goal = result.joints  # failed arms keep their current joints
+        report = ExecutionReport(ik_failure=~result.success, joint_goal=goal.copy())
         duration = self.motion_time(start, goal)
         phases = [
             ("arm", duration),
@@ -204,7 +207,10 @@ class KeyframeController:
         on_control_step: Callable[[], bool] | None = None,
     ) -> ExecutionReport:
         """One control step toward dense joint targets [n_joints] and gripper openings [2]."""
-        report = ExecutionReport(ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool))
+        report = ExecutionReport(
+            ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool),
+            joint_goal=np.array(joints, dtype=np.float64),
+        )
         self.hold(joints, openings)
         report.stopped_early = self._control_step(report, on_control_step)
         return report

@@ -191,8 +191,7 @@ class BimanualEnv(KeyframeEnv):
             report = self.controller.execute_joints(
                 joints, openings, on_control_step=self._on_control_step
             )
-        if self.record:
-            self.keyframe_ends.append(len(self.trajectory) - 1)
+        self._record_step(report)
         self._steps += 1
         if report.physics_steps % self.controller.substeps or report.physics_steps == 0:
             success = self.task.success(self.model, self.data)

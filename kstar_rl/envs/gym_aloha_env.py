@@ -188,8 +188,8 @@ class GymAlohaEnv(KeyframeEnv):
         start = c.joint_positions()
         result = c.ik.solve(targets, start, seed=self.ik_posture)
 
-        report = ExecutionReport(ik_failure=~result.success)
         goal = result.joints  # failed arms keep their current joints
+        report = ExecutionReport(ik_failure=~result.success, joint_goal=goal.copy())
         dt = c.config.control_dt
         reached = [targets[arm][0] for arm in self.robot.arm_names]
         distance = float(np.max(np.linalg.norm(self.tcp_poses()[:, :3] - reached, axis=1)))
@@ -211,8 +211,7 @@ class GymAlohaEnv(KeyframeEnv):
                     break
             if success or truncated:
                 break
-        if self.record:
-            self.keyframe_ends.append(len(self.trajectory) - 1)
+        self._record_step(report)
         self._steps += 1
         truncated = (truncated or self._steps >= self.max_episode_steps) and not success
         self._done = success or truncated

@@ -28,6 +28,7 @@ from kstar_rl.keys import (
     IK_FAILURE,
     JOINT_POS,
     JOINT_VEL,
+    JOINT_GOALS,
     KEYFRAME_ENDS,
     OBJECT_STATE,
     POINTS,
@@ -134,7 +135,7 @@ class KeyframeEnv(gym.Env):
         """After a reset's physics: clear the IK posture and the recording, record the first
         frame, and return reset's (observation, info)."""
         self.ik_posture = None
-        self.trajectory, self.keyframe_ends = [], []
+        self.trajectory, self.keyframe_ends, self.joint_goals = [], [], []
         if self.record:
             self._record_frame()
         report = ExecutionReport(ik_failure=np.zeros(len(self.robot.arm_names), dtype=bool))
@@ -191,10 +192,19 @@ class KeyframeEnv(gym.Env):
                 frame[f"{modality}/{name}"] = image
         self.trajectory.append(frame)
 
+    def _record_step(self, report: ExecutionReport) -> None:
+        """After a step: mark where it ended and keep the joints it drove toward."""
+        if self.record:
+            self.keyframe_ends.append(len(self.trajectory) - 1)
+            self.joint_goals.append(report.joint_goal)
+
     def dense_trajectory(self) -> dict[str, np.ndarray]:
-        """The recorded control-step frames stacked per key, plus ``keyframe_ends``."""
+        """The recorded control-step frames stacked per key, plus ``keyframe_ends`` and
+        ``joint_goals`` (``[steps, n_joints]``: each step's IK solution)."""
         if not self.trajectory:
             raise RuntimeError("nothing recorded: create the env with record=True and reset it")
         out = {k: np.stack([f[k] for f in self.trajectory]) for k in self.trajectory[0]}
         out[KEYFRAME_ENDS] = np.array(self.keyframe_ends, dtype=np.int64)
+        n = self.robot.n_joints
+        out[JOINT_GOALS] = np.array(self.joint_goals, dtype=np.float64).reshape(-1, n)
         return out

@@ -166,6 +166,7 @@ def build_run(settings: TrainSettings) -> Run:
                 transforms=transforms,
                 shard=(context.rank, context.world_size) if split == "train" else (0, 1),
                 action_source=settings.action_source,
+                joint_target=settings.joint_target,
                 anchor_last=settings.anchor_last,
                 start_weight=settings.start_weight if split == "train" else 1.0,
                 held_out=episodes if split == "train" else (),

@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from kstar_rl.data.windows import ACTION_SOURCES
+from kstar_rl.data.windows import ACTION_SOURCES, JOINT_TARGETS
 from kstar_rl.devices import PRECISIONS, resolve_device
 from kstar_rl.modules import KStarConfig, VisionConfig
 from kstar_rl.training.trackers import TRACKERS
@@ -86,6 +86,9 @@ class TrainSettings:
     stop_after: int | None = None  # end this run after so many steps (time-boxed jobs)
     progress: bool = True
     action_source: str = "command"  # labels: keyframes as sent, or "measured" TCP poses
+    # the kinematic module's targets: "label" (joints whose FK is the label: the IK solution of
+    # each command) or "measured" (the joints reached, which miss pressed commands)
+    joint_target: str = "label"
     anchor_last: bool = False  # train on each episode's final state too, holding it
     # draw windows anchored at an episode's start (the first reach) this many times as often
     start_weight: float = 1.0
@@ -141,6 +144,10 @@ class TrainSettings:
         if self.action_source not in ACTION_SOURCES:
             raise ValueError(
                 f"action_source must be one of {ACTION_SOURCES}, got {self.action_source!r}"
+            )
+        if self.joint_target not in JOINT_TARGETS:
+            raise ValueError(
+                f"joint_target must be one of {JOINT_TARGETS}, got {self.joint_target!r}"
             )
         if self.resume is not None and not isinstance(self.resume, str):
             raise ValueError(f"resume must be a checkpoint path or 'latest', got {self.resume!r}")

@@ -15,6 +15,7 @@ eval_every: 1000       # success vs training step (the supplement's Figure C)
 eval_episodes: 10
 eval_videos: 0         # episodes of each training-time evaluation filmed (a table's runs: none)
 workers: 2
+joint_target: label    # the kinematic targets: IK of each command (label) or joints reached (measured)
 anchor_last: false     # train on each demo's final state too (TrainSettings.anchor_last)
 start_weight: 1.0      # draw episode-start windows so many times as often (TrainSettings.start_weight)
 model: {}              # KStarConfig overrides for every cell (the variant's own win), e.g.

@@ -34,6 +34,7 @@ resume: null          # a checkpoint path, or "latest" (out_dir/latest.pt)
 stop_after: null      # end this run after so many steps; resume=latest goes on
 progress: true
 action_source: command  # action labels: the keyframes the expert sent, or "measured" TCP poses
+joint_target: label   # kinematic targets: the IK solution of each command (label) or the joints reached (measured)
 anchor_last: false    # also train on each episode's last keyframe, holding it (tasks scored on a hold)
 start_weight: 1.0     # draw windows anchored at an episode's start so many times as often (the first reach)
 model: {}             # overrides of the preset's KStarConfig, e.g. +model.use_graph=false

@@ -16,6 +16,7 @@ def synthetic_episode(rng: np.random.Generator, length: int, n_joints: int = 4) 
         "tcp_pose": rng.normal(size=(length, 2, 7)).astype(np.float32),
         "gripper": rng.random((length, 2)).astype(np.float32),
         "action": rng.normal(size=(length, 16)).astype(np.float32),  # the command sent
+        "joint_command": rng.normal(size=(length, n_joints)).astype(np.float32),  # its IK
         "joint_vel_sign": rng.random(length) > 0.5,
         "rgb": {"front": rng.integers(0, 255, (length, 8, 8, 3), dtype=np.uint8)},
         "time": np.arange(length, dtype=np.float64) * 0.02,

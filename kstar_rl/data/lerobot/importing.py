@@ -33,6 +33,7 @@ from kstar_rl.data.zarr_storage import ZarrStorage
 from kstar_rl.envs.keyframe_env import sign_toward
 from kstar_rl.keys import (
     ACTION,
+    JOINT_COMMAND,
     GRIPPER,
     GRIPPER_COMMAND,
     JOINT_POS,
@@ -184,6 +185,8 @@ def _foreign(folder: LeRobotFolder, mapping: LeRobotMapping, rule: KeyframeRule)
             GRIPPER_COMMAND: command.astype(np.float32),
             TCP_POSE: tcp_pose.astype(np.float32),
             ACTION: keyframe_actions(tcp_pose, command, keyframes).astype(np.float32),
+            # the joints that reach each action's pose: those measured at its keyframe
+            JOINT_COMMAND: joint_pos[next_keyframe(keyframes, len(joint_pos))].astype(np.float32),
         }
         for camera, feature in mapping.images.items():
             images = folder.camera(episode, feature)
@@ -198,9 +201,14 @@ def keyframe_actions(
 ) -> np.ndarray:
     """``[T, 8 * arms]``: at each frame, the keyframe action toward the next keyframe (its TCP
     pose and gripper command, per arm: position, quaternion, gripper), the store's ``action``."""
-    target = keyframes[np.searchsorted(keyframes, np.arange(len(tcp_pose)), side="left")]
+    target = next_keyframe(keyframes, len(tcp_pose))
     per_arm = np.concatenate([tcp_pose[target], command[target][..., None]], axis=-1)
     return per_arm.reshape(len(tcp_pose), -1)
+
+
+def next_keyframe(keyframes: np.ndarray, length: int) -> np.ndarray:
+    """``[T]``: at each frame, the frame index of the keyframe it moves toward."""
+    return keyframes[np.searchsorted(keyframes, np.arange(length), side="left")]
 
 
 def _tcp(kinematics: Kinematics, joint_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
