@@ -18,31 +18,45 @@ import torch
 
 from kstar_rl.data.statistics import as_tensors
 from kstar_rl.devices import resolve_device
-from kstar_rl.modules import KStarConfig, KStarDiffuser, VisionConfig
+from kstar_rl.modules import KStarConfig, VisionConfig
+from kstar_rl.modules.baselines import DiffusionPolicyConfig, DPVisionConfig
+from kstar_rl.modules.policies import build_policy, policy_name
 
 CHECKPOINT_FORMAT = 1
 
 
-def config_to_dict(config: KStarConfig) -> dict:
+VISION_CONFIGS = {KStarConfig: VisionConfig, DiffusionPolicyConfig: DPVisionConfig}
+CONFIGS = {"kstar": KStarConfig, "dp": DiffusionPolicyConfig}
+
+
+def config_to_dict(config: KStarConfig | DiffusionPolicyConfig) -> dict:
+    """JSON-ready values of a policy config, with the policy's name (``"policy"``)."""
     out = dataclasses.asdict(config)
     out["vision"]["cameras"] = list(out["vision"]["cameras"])
     out["vision"]["zoom"] = dict(out["vision"]["zoom"])
+    out["policy"] = policy_name(config)
     return out
 
 
-def config_from_dict(values: dict) -> KStarConfig:
-    """The config of a checkpoint; fields it predates take their defaults, except that
-    low-dim policies trained before ``object_poses`` existed did read the object poses, and
-    training values once kept in the model config are ignored."""
+def config_from_dict(values: dict) -> KStarConfig | DiffusionPolicyConfig:
+    """The config of a checkpoint (KStar's when it names no policy); fields it predates take
+    their defaults, except that low-dim KStar policies trained before ``object_poses`` existed
+    did read the object poses, and training values once kept in the model config are ignored."""
     values = dict(values)
+    name = values.pop("policy", "kstar")
+    if name not in CONFIGS:
+        raise ValueError(f"the config names policy {name!r}; known: {sorted(CONFIGS)}")
+    config_class = CONFIGS[name]
+    vision_class = VISION_CONFIGS[config_class]
     vision = dict(values.pop("vision"))
     vision["cameras"] = tuple(vision["cameras"])
-    values.setdefault("object_poses", values.get("observation_mode") == "low_dim")
-    known = {f.name for f in dataclasses.fields(KStarConfig)}
-    known_vision = {f.name for f in dataclasses.fields(VisionConfig)}
+    if config_class is KStarConfig:
+        values.setdefault("object_poses", values.get("observation_mode") == "low_dim")
+    known = {f.name for f in dataclasses.fields(config_class)}
+    known_vision = {f.name for f in dataclasses.fields(vision_class)}
     vision = {k: v for k, v in vision.items() if k in known_vision}
-    return KStarConfig(
-        vision=VisionConfig(**vision), **{k: v for k, v in values.items() if k in known}
+    return config_class(
+        vision=vision_class(**vision), **{k: v for k, v in values.items() if k in known}
     )
 
 
@@ -76,9 +90,10 @@ def checkpoint_stores(state: dict) -> list[str]:
     return [state["store"]]
 
 
-def load_policy(path: str | Path, use_ema: bool = True, device: str = "cpu") -> KStarDiffuser:
-    """The (EMA) model of a checkpoint in eval mode on ``device`` ("auto", "cpu", "cuda:1"),
-    with the instruction features it was trained with (no text model needed for them).
+def load_policy(path: str | Path, use_ema: bool = True, device: str = "cpu"):
+    """The (EMA) policy of a checkpoint (a `KStarDiffuser` or a baseline) in eval mode on
+    ``device`` ("auto", "cpu", "cuda:1"), with the instruction features it was trained with
+    (no text model needed for them).
     ``path`` may also be a pretrained folder or a Hub repository id (`kstar_rl.pretrained`;
     it holds one set of weights, so ``use_ema`` does not apply)."""
     if Path(path).suffix == ".pt" and not Path(path).is_file():
@@ -90,7 +105,7 @@ def load_policy(path: str | Path, use_ema: bool = True, device: str = "cpu") -> 
     state = load_checkpoint(path)
     config = config_from_dict(json.loads(state["config"]))
     instructions = json.loads(state.get("instructions", "{}"))
-    model = KStarDiffuser(
+    model = build_policy(
         config,
         statistics=as_tensors(json.loads(state["statistics"])),
         instruction_cache={k: torch.tensor(v) for k, v in instructions.items()}

@@ -35,6 +35,7 @@ from kstar_rl.data import ZarrStorage
 from kstar_rl.data.statistics import as_tensors
 from kstar_rl.devices import resolve_device
 from kstar_rl.modules import KStarDiffuser
+from kstar_rl.modules.policies import build_policy
 
 PRETRAINED_FORMAT = 1
 CONFIG_FILE = "config.json"
@@ -100,7 +101,7 @@ def load_pretrained(source: str | Path, device: str = "cpu") -> KStarDiffuser:
     )
     if model_config.use_language and not instructions:
         instructions = None  # no cached features: the text model is loaded from the config
-    model = KStarDiffuser(model_config, statistics=statistics, instruction_cache=instructions)
+    model = build_policy(model_config, statistics=statistics, instruction_cache=instructions)
     model.load_state_dict(load_file(str(directory / WEIGHTS_FILE)))  # strict: every key
     return model.to(resolve_device(device)).eval()
 

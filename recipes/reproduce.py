@@ -33,6 +33,7 @@ image mode, which reads no joint angle as state, that is the paper's DP-EE and r
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -53,6 +54,7 @@ from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.evaluation import EVAL_SEED_OFFSET, EvaluationReport, evaluate, mean_gap_interval
+from kstar_rl.modules.policies import POLICIES
 from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, Setting, check_settings
 from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
 from kstar_rl.training.settings import preset_config
@@ -90,6 +92,8 @@ SUITES = {
     "main": [
         ("kstar", {}),
         ("dp_ee", {"use_graph": False, "use_kinematics": False, "joint_state": False}),
+        # Diffusion Policy itself (kstar_rl.modules.baselines): its own encoder and U-Net
+        ("dp", {"policy": "dp"}),
     ],
     "demos": [(str(n), {"demos": n}) for n in (20, 50, 100)],
     "chunk": [(str(m), {"chunk": m}) for m in (1, 2, 5)],
@@ -167,6 +171,26 @@ def split_demos(cfg: DictConfig, overrides: dict) -> tuple[int, dict]:
     return int(overrides.pop("demos", cfg.demos)), overrides
 
 
+def split_policy(overrides: dict) -> tuple[str, dict]:
+    """A variant's policy (``"kstar"`` unless it names one) and its model overrides."""
+    overrides = dict(overrides)
+    return overrides.pop("policy", "kstar"), overrides
+
+
+def for_policy(name: str, model: dict) -> dict:
+    """The run's ``model`` overrides that ``name``'s config has (a baseline has its own
+    fields: KStar's switches and encoder choices do not apply to it)."""
+    if name == "kstar":
+        return model
+    config = POLICIES[name].preset("cpu")
+    fields = {f.name for f in dataclasses.fields(config)}
+    out = {k: v for k, v in model.items() if k in fields}
+    if isinstance(out.get("vision"), dict):
+        vision_fields = {f.name for f in dataclasses.fields(config.vision)}
+        out["vision"] = {k: v for k, v in out["vision"].items() if k in vision_fields}
+    return out
+
+
 def plain(value):
     """A setting as plain Python (Hydra's dicts and lists converted), for JSON and comparison."""
     if isinstance(value, DictConfig | ListConfig):
@@ -174,10 +198,10 @@ def plain(value):
     return value
 
 
-def merged_model(cfg: DictConfig, overrides: dict) -> dict:
-    """The run's ``model`` overrides (every cell's) under the variant's own; ``vision`` fields
-    merge field by field."""
-    model = plain(cfg.get("model")) or {}
+def merged_model(cfg: DictConfig, overrides: dict, policy_name: str = "kstar") -> dict:
+    """The run's ``model`` overrides (every cell's, those ``policy_name``'s config has) under
+    the variant's own; ``vision`` fields merge field by field."""
+    model = for_policy(policy_name, plain(cfg.get("model")) or {})
     merged = {**model, **overrides}
     if isinstance(model.get("vision"), dict) and isinstance(overrides.get("vision"), dict):
         merged["vision"] = {**model["vision"], **overrides["vision"]}
@@ -188,12 +212,15 @@ def run_identity(cfg: DictConfig, task: str, overrides: dict, seed: int) -> tupl
     """What decides a cell's training and evaluation: overrides equal to the preset's values
     drop out, so that history 2 and the components' "full" are the main KStar run."""
     demos, overrides = split_demos(cfg, overrides)
-    preset = PRESETS[cfg.preset].model()
+    name, overrides = split_policy(overrides)
+    preset = POLICIES[name].preset(cfg.preset)
     changed = {k: v for k, v in overrides.items() if getattr(preset, k) != v}
     # in image mode "no graph, no kinematics" is the paper's DP-EE, bit for bit: joint_state
     # is inert there (KStarConfig.inert)
     inert = preset.replace(**changed).inert
     changed = {k: v for k, v in changed.items() if k not in inert}
+    if name != "kstar":  # another policy's cells never share KStar's
+        changed["policy"] = name
     return task, seed, demos, tuple(sorted(changed.items()))
 
 
@@ -254,6 +281,7 @@ def trained_result(
 ) -> dict:
     """Train one cell from its demonstrations and evaluate it (resuming a stopped training)."""
     demos, overrides = split_demos(cfg, overrides)
+    policy_name, overrides = split_policy(overrides)
     store = demonstrations(cfg, task, demos)
     log.info(
         "%s / %s / %s seed %d: training %d steps into %s",
@@ -267,6 +295,7 @@ def trained_result(
     settings = TrainSettings(
         store=str(store),
         preset=cfg.preset,
+        policy=policy_name,
         out_dir=str(folder),
         steps=cfg.steps,
         batch_size=cfg.batch_size,
@@ -280,7 +309,7 @@ def trained_result(
         anchor_last=cfg.anchor_last,
         joint_target=cfg.joint_target,
         start_weight=cfg.start_weight,
-        model=merged_model(cfg, overrides),
+        model=merged_model(cfg, overrides, policy_name),
     )
     trained = train(settings)
     result = {
@@ -550,35 +579,41 @@ def cell_lines(results: list[dict]) -> list[str]:
     return [*lines, ""]
 
 
+BASELINES = {"dp_ee": "DP-EE (KStar without graph, kinematics, joints)", "dp": "Diffusion Policy"}
+
+
 def gap_lines(results: list[dict], tasks: list[str]) -> list[str]:
-    """KStar's mean success minus DP-EE's over the tasks, with its bootstrap interval, on the
-    first evaluation's seeds and (where every cell has them) the kept-back ones; empty while a
-    main cell lacks per-episode outcomes (cells run before they were recorded)."""
+    """KStar's mean success minus each baseline's (DP-EE, Diffusion Policy) over the tasks,
+    with its bootstrap interval, on the first evaluation's seeds and (where every cell has them)
+    the kept-back ones; a baseline is left out while one of its or KStar's main cells lacks
+    per-episode outcomes (or is not run)."""
     lines = []
-    for where, outcomes_of in (
-        ("", lambda r: r.get("outcomes")),
-        (" on the kept-back seeds", lambda r: (r.get("keptback") or {}).get("outcomes")),
-    ):
-        outcomes: dict = {}
-        for r in results:
-            if r["suite"] == "main":
-                outcomes.setdefault((r["variant"], r["task"]), []).append(outcomes_of(r))
-        per_policy = [[outcomes.get((v, t), []) for t in tasks] for v in ("kstar", "dp_ee")]
-        if not all(runs and all(runs) for policy in per_policy for runs in policy):
-            continue
-        gap, low, high = mean_gap_interval(*per_policy)
-        lines.append(
-            f"KStar minus DP-EE{where}, mean over {len(tasks)} task{'s' * (len(tasks) != 1)}: "
-            f"{100 * gap:+.1f} points (95% interval {100 * low:+.1f} to {100 * high:+.1f}; "
-            "bootstrap over training seeds, then episodes)."
-        )
     seeds = Counter((r["variant"], r["task"]) for r in results if r["suite"] == "main")
-    single = [t for t in tasks if min(seeds[("kstar", t)], seeds[("dp_ee", t)]) == 1]
-    if lines and single:
-        lines.append(
-            f"One training seed on {', '.join(single)}: there the interval carries the "
-            "evaluation's noise only, not the spread between training runs."
-        )
+    for baseline, label in BASELINES.items():
+        for where, outcomes_of in (
+            ("", lambda r: r.get("outcomes")),
+            (" on the kept-back seeds", lambda r: (r.get("keptback") or {}).get("outcomes")),
+        ):
+            outcomes: dict = {}
+            for r in results:
+                if r["suite"] == "main":
+                    outcomes.setdefault((r["variant"], r["task"]), []).append(outcomes_of(r))
+            per_policy = [[outcomes.get((v, t), []) for t in tasks] for v in ("kstar", baseline)]
+            if not all(runs and all(runs) for policy in per_policy for runs in policy):
+                continue
+            gap, low, high = mean_gap_interval(*per_policy)
+            lines.append(
+                f"KStar minus {label}{where}, mean over {len(tasks)} "
+                f"task{'s' * (len(tasks) != 1)}: {100 * gap:+.1f} points (95% interval "
+                f"{100 * low:+.1f} to {100 * high:+.1f}; bootstrap over training seeds, then "
+                "episodes)."
+            )
+        single = [t for t in tasks if min(seeds[("kstar", t)], seeds[(baseline, t)]) == 1]
+        if lines and single:
+            lines.append(
+                f"One training seed of KStar or {label} on {', '.join(single)}: there the "
+                "interval carries the evaluation's noise only, not the spread between runs."
+            )
     return [*lines, ""] if lines else []
 
 

@@ -246,6 +246,11 @@ class KStarConfig:
         return self.history + 1
 
     @property
+    def image_history(self) -> bool:
+        """Whether the vision encoder reads every frame of the history (no: the newest)."""
+        return False
+
+    @property
     def observation(self) -> PolicyObservation:
         """What this policy reads: low-dim mode the joints, grippers and TCP poses; image mode
         the grippers and TCP poses plus the configured cameras; either with the objects' poses

@@ -1,11 +1,11 @@
 """Offline training of the KStar Diffuser from demonstration stores, with exact resume.
 
 `train(settings)` is the loop behind ``recipes/train.py``, in four pieces: `build_run` (stores,
-replay buffer of keyframe windows, `KStarDiffuserLoss`, AdamW with a cosine schedule and
-warmup, EMA of the weights, all on the settings' device), `restore` (a checkpoint's weights,
-EMA, optimiser, schedule, step and RNG streams), `train_step` (one update, optionally under bf16
-autocast) and `save` (a checkpoint). Resuming continues the loss curve exactly as without the
-interruption (tests/recipes/test_train_eval.py). Before the first step every store is checked
+replay buffer of keyframe windows, the policy's loss (`KStarDiffuserLoss` or a baseline's),
+AdamW with a cosine schedule and warmup, EMA of the weights, all on the settings' device),
+`restore` (a checkpoint's weights, EMA, optimiser, schedule, step and RNG streams),
+`train_step` (one update, optionally under bf16 autocast) and `save` (a checkpoint).
+Resuming continues the loss curve exactly as without the interruption (tests/recipes/test_train_eval.py). Before the first step every store is checked
 against what the policy observes (`PolicyObservation.check_store`).
 """
 
@@ -47,7 +47,8 @@ from kstar_rl.distributed import (
 )
 from kstar_rl.evaluation import evaluate
 from kstar_rl.keys import ACTION, ACTION_IS_PAD, HISTORY_IS_PAD, OBJECT_STATE, TARGET_JOINT_POS
-from kstar_rl.modules import KStarConfig, KStarDiffuser, KStarDiffuserLoss, make_ema
+from kstar_rl.modules import KStarConfig, KStarDiffuser, make_ema
+from kstar_rl.modules.policies import build_policy, loss_for
 from kstar_rl.pretrained import save_pretrained
 from kstar_rl.training.settings import TrainSettings
 from kstar_rl.training.trackers import log_video_file, make_logger
@@ -68,9 +69,9 @@ class Run:
     out: Path
     stores: list[ZarrStorage]
     tasks: list[str]
-    config: KStarConfig
+    config: KStarConfig  # or a baseline's config (kstar_rl.modules.policies)
     statistics: dict
-    model: KStarDiffuser
+    model: KStarDiffuser  # or a baseline's network
     trainer: torch.nn.Module
     ema: torch.nn.Module
     optimizer: torch.optim.Optimizer
@@ -125,7 +126,7 @@ def build_run(settings: TrainSettings) -> Run:
         [s.statistics(write=False) for s in stores], [len(s) for s in stores]
     )
     torch.manual_seed(settings.seed)
-    model = KStarDiffuser(config, statistics=statistics)
+    model = build_policy(config, statistics=statistics)
     tasks = [s.attributes["task"] for s in stores]
     per_store = [[] for _ in stores]
     if config.use_language:
@@ -138,7 +139,7 @@ def build_run(settings: TrainSettings) -> Run:
             block = getattr(model, name, None)
             if block is not None:
                 block.compile()
-    loss_fn = KStarDiffuserLoss(model)
+    loss_fn = loss_for(model)
     trainer = loss_fn
     if context.enabled:
         ids = [device.index] if device.type == "cuda" else None
@@ -173,7 +174,7 @@ def build_run(settings: TrainSettings) -> Run:
                 only=episodes if split == "validation" else None,
                 cache=settings.cache,
                 prefetch=(settings.prefetch or None) if split == "train" else None,
-                image_history=False,  # the vision encoder reads the newest views only
+                image_history=config.image_history,  # KStar's encoder reads the newest only
             )
             for storage, transforms, episodes in zip(stores, per_store, held_out, strict=True)
         ]
@@ -211,7 +212,7 @@ def validation_losses(run: Run) -> tuple[float, float]:
     run.model.eval()  # no augmentation, no running statistics moved
     try:
         with torch.random.fork_rng(devices=devices), autocast(run.device, run.settings.precision):
-            losses = KStarDiffuserLoss(run.model)(run.validation, generator=generator)
+            losses = loss_for(run.model)(run.validation, generator=generator)
     finally:
         run.model.train()
     return losses["loss_diffusion"].item(), losses["loss_kinematic"].item()

@@ -16,7 +16,8 @@ from typing import Any
 
 from kstar_rl.data.windows import ACTION_SOURCES, JOINT_TARGETS
 from kstar_rl.devices import PRECISIONS, resolve_device
-from kstar_rl.modules import KStarConfig, VisionConfig
+from kstar_rl.modules import KStarConfig
+from kstar_rl.modules.policies import POLICIES, policy
 from kstar_rl.training.trackers import TRACKERS
 
 
@@ -55,6 +56,9 @@ class TrainSettings:
     store: str | list[str]
     out_dir: str
     preset: str = "cpu"
+    # "kstar" (KStar Diffuser) or "dp" (Diffusion Policy, the baseline): the preset's config of
+    # that policy (`kstar_rl.modules.policies`), with ``model`` overriding its fields
+    policy: str = "kstar"
     steps: int | None = None
     batch_size: int | None = None
     lr: float | None = None
@@ -95,6 +99,8 @@ class TrainSettings:
     model: dict[str, Any] = field(default_factory=dict)  # overrides of the preset's model
 
     def __post_init__(self):
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy must be one of {sorted(POLICIES)}, got {self.policy!r}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         preset = PRESETS[self.preset]
@@ -155,33 +161,42 @@ class TrainSettings:
 
     def _check_model_overrides(self) -> None:
         """Unknown or invalid ``model`` overrides are refused before any data is opened."""
-        known = {f.name for f in dataclasses.fields(KStarConfig)}
+        config_class = policy(self.policy).config
+        known = {f.name for f in dataclasses.fields(config_class)}
         unknown = sorted(set(self.model) - known)
         if unknown:
             raise ValueError(
-                f"model overrides {unknown} are not KStarConfig fields; known: {sorted(known)}"
+                f"model overrides {unknown} are not {config_class.__name__} fields; known: "
+                f"{sorted(known)}"
             )
-        default = PRESETS[self.preset].model()
-        self.model_config(default.robot, default.n_objects)  # KStarConfig checks the values
+        default = policy(self.policy).preset(self.preset)
+        self.model_config(default.robot, default.n_objects)  # the config checks the values
 
     @property
     def stores(self) -> list[str]:
         return [self.store] if isinstance(self.store, str) else [str(s) for s in self.store]
 
-    def model_config(self, robot: str, n_objects: int) -> KStarConfig:
-        """The preset's policy with ``model`` overrides; the robot and object count come from
-        the training stores."""
-        return preset_config(self.preset, self.model, robot=robot, n_objects=n_objects)
+    def model_config(self, robot: str, n_objects: int):
+        """The preset's config of the policy with ``model`` overrides; the robot and object
+        count come from the training stores."""
+        return preset_config(
+            self.preset, self.model, robot=robot, n_objects=n_objects, policy_name=self.policy
+        )
 
 
-def preset_config(preset: str, overrides: dict | None = None, **defaults) -> KStarConfig:
-    """``preset``'s policy config with ``overrides`` (a ``vision`` dict overrides the preset's
-    vision fields one by one); ``defaults`` fill what the overrides leave out."""
+def preset_config(
+    preset: str, overrides: dict | None = None, policy_name: str = "kstar", **defaults
+):
+    """``preset``'s config of policy ``policy_name`` with ``overrides`` (a ``vision`` dict
+    overrides the preset's vision fields one by one); ``defaults`` fill what the overrides
+    leave out."""
+    entry = policy(policy_name)
     model = dict(overrides or {})
     if isinstance(model.get("vision"), dict):
-        vision = {**vars(PRESETS[preset].model().vision), **model["vision"]}
+        preset_vision = entry.preset(preset).vision
+        vision = {**vars(preset_vision), **model["vision"]}
         vision["cameras"] = tuple(vision["cameras"])
-        model["vision"] = VisionConfig(**vision)
+        model["vision"] = type(preset_vision)(**vision)
     for key, value in defaults.items():
         model.setdefault(key, value)
-    return PRESETS[preset].model(**model)
+    return entry.preset(preset, **model)

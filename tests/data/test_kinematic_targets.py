@@ -62,8 +62,9 @@ def test_a_store_without_joint_commands_is_refused_by_name(tmp_path, lift_ball_s
     old = ZarrStorage(str(tmp_path / "old.zarr"), mode="a", attributes=ATTRIBUTES)
     old.append_episode(frames.to_dict(), keyframes=source.keyframes(0) - start)
     buffer = keyframe_replay_buffer(old, batch_size=4)
-    with pytest.raises(KeyError, match="joint_command.*collect it again.*joint_target='measured'"):
+    with pytest.raises(KeyError, match=r"joint_command.*collect it again.*joint_target='measured'"):
         buffer.sample()
-    measured = keyframe_replay_buffer(str(tmp_path / "old.zarr"), batch_size=4,
-                                      joint_target="measured")
+    measured = keyframe_replay_buffer(
+        str(tmp_path / "old.zarr"), batch_size=4, joint_target="measured"
+    )
     assert np.isfinite(measured.sample().get("target_joint_pos").numpy()).all()

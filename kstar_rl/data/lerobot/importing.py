@@ -33,9 +33,9 @@ from kstar_rl.data.zarr_storage import ZarrStorage
 from kstar_rl.envs.keyframe_env import sign_toward
 from kstar_rl.keys import (
     ACTION,
-    JOINT_COMMAND,
     GRIPPER,
     GRIPPER_COMMAND,
+    JOINT_COMMAND,
     JOINT_POS,
     JOINT_VEL,
     RGB,
