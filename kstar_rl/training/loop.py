@@ -3,10 +3,11 @@
 `train(settings)` is the loop behind ``recipes/train.py``, in four pieces: `build_run` (stores,
 replay buffer of keyframe windows, the policy's loss (`KStarDiffuserLoss` or a baseline's),
 AdamW with a cosine schedule and warmup, EMA of the weights, all on the settings' device),
-`restore` (a checkpoint's weights, EMA, optimiser, schedule, step and RNG streams),
-`train_step` (one update, optionally under bf16 autocast) and `save` (a checkpoint).
-Resuming continues the loss curve exactly as without the interruption (tests/recipes/test_train_eval.py). Before the first step every store is checked
-against what the policy observes (`PolicyObservation.check_store`).
+`restore` (a checkpoint's weights, EMA, optimiser, schedule, step and RNG streams), `train_step`
+(one update, optionally under bf16 autocast) and `save` (a checkpoint). Resuming continues the
+loss curve exactly as without the interruption (tests/recipes/test_train_eval.py). Before the
+first step every store is checked against what the policy observes
+(`PolicyObservation.check_store`).
 """
 
 from __future__ import annotations

@@ -8,7 +8,8 @@ bias from the observation), DDPM with 100 training steps on the squared-cosine s
 prediction, 100 inference steps. What it predicts is the library's end-effector keyframe chunk
 (``chunk`` keyframes, padded to the U-Net's horizon), the paper's DP-EE. Presets mirror
 KStar's: `paper()`, `image_cpu()` (the same two 64 px cameras, RGB only) and `cpu()` (low-dim
-with object poses); the CPU presets narrow the networks and sample with 10 DDIM steps
+with object poses); the CPU presets narrow the networks and use KStar's CPU diffusion regime
+(clean-chunk prediction, 10 DDIM steps)
 (docs/policy.md, "Diffusion Policy baseline", says where this departs).
 """
 
@@ -64,6 +65,8 @@ class DiffusionPolicyConfig:
     observation_mode: str = "image"
     history: int = 1  # Diffusion Policy's observation horizon of 2 frames (keyframes here)
     chunk: int = 2  # end-effector keyframes predicted, as KStar predicts them
+    # the U-Net's sequence length (Diffusion Policy's horizon, 16): the chunk padded to it
+    min_horizon: int = 16
     n_objects: int = 1
     object_poses: bool = False  # privileged object poses (low-dim mode)
     normalize_min_span: float = 0.05  # as KStar's normaliser (MinMaxNormalize)
@@ -125,10 +128,10 @@ class DiffusionPolicyConfig:
 
     @property
     def horizon(self) -> int:
-        """The U-Net's sequence length: the chunk padded to a multiple of its downsampling
-        (2 per level below the top), as Diffusion Policy pads its horizon."""
+        """The U-Net's sequence length: ``min_horizon`` or the chunk if longer, rounded up to
+        a multiple of its downsampling (2 per level below the top)."""
         factor = 2 ** (len(self.down_dims) - 1)
-        return -(-self.chunk // factor) * factor
+        return -(-max(self.chunk, self.min_horizon) // factor) * factor
 
     @property
     def inert(self) -> frozenset[str]:
@@ -158,7 +161,7 @@ class DiffusionPolicyConfig:
     @classmethod
     def image_cpu(cls, **changes) -> DiffusionPolicyConfig:
         """KStar's `image_cpu` views (front and overhead, 64 px; RGB only, as Diffusion Policy
-        reads them) with a quarter-width ResNet-18, a narrower U-Net and 10 DDIM steps."""
+        reads them) with a quarter-width ResNet-18 and `CPU_SCALE`'s U-Net and regime."""
         base = dict(
             observation_mode="image",
             vision=DPVisionConfig(cameras=("front", "overhead"), image_size=64, width=16),
@@ -173,5 +176,13 @@ class DiffusionPolicyConfig:
         return cls(**{**base, **changes})
 
 
-# the narrower U-Net and the sampling of both CPU presets (KStar's CPU presets sample alike)
-CPU_SCALE = dict(down_dims=(64, 128, 256), step_embedding=64, sampler="ddim", inference_steps=10)
+# the narrower U-Net and the diffusion regime of both CPU presets: KStar's CPU presets' own
+# (clean-chunk prediction, 10 DDIM steps), so that at CPU training lengths the two policies are
+# compared in one regime; the paper preset keeps Diffusion Policy's noise prediction and DDPM
+CPU_SCALE = dict(
+    down_dims=(64, 128, 256),
+    step_embedding=64,
+    prediction_type="sample",
+    sampler="ddim",
+    inference_steps=10,
+)
