@@ -1,12 +1,13 @@
 """The paper's experiments at CPU scale: train and evaluate every cell, then tabulate and plot.
 
-    python recipes/reproduce.py                                   # suite=main: KStar vs DP-EE
+    python recipes/reproduce.py                   # suite=main: KStar vs DP-EE and Diffusion Policy
     python recipes/reproduce.py suite=history tasks=[lift_ball] seeds=[0,1,2]
     python recipes/reproduce.py variants=[dp_ee] seeds=[0,1,2]            # one policy only
     python recipes/reproduce.py suite=all steps=20000 episodes=100
     python recipes/reproduce.py preset=image_cpu batch_size=32 steps=6000 out_dir=outputs/img
 
-Suites (recipes/config/reproduce.yaml): ``main`` (KStar vs DP-EE per task), ``demos``
+Suites (recipes/config/reproduce.yaml): ``main`` (KStar, DP-EE and Diffusion Policy ``dp`` per
+task), ``state`` (KStar with the robot state through the graph alone), ``demos``
 (20/50/100), ``chunk`` (1/2/5), ``history`` (0/1/2), ``lambda`` (0.1/0.5/0.9), ``components``
 (full / without graph / without kinematics / without both), ``all``. Each cell x seed trains
 with `kstar_rl.training.train` (periodic evaluation on, for the success-vs-step curve) and is
@@ -26,7 +27,9 @@ one out_dir (they share cells: `finished_twin`) keep each other's tables.
 or ``image_cpu`` (two 64 px RGB-D cameras, no object poses). Demonstrations are collected as
 the preset's policy observes them, into ``<data_dir>/<task>_<demos>[_<preset>].zarr``; an
 out_dir holds one preset (a cell trained with another is refused). DP-EE in ``main`` is the
-paper's (`KStarConfig.dp_ee`: no joint angles at all); the components suite's "no graph, no
+KStar without its joint structure (`KStarConfig.dp_ee`: no joint angles at all); ``dp`` is
+Diffusion Policy itself (`kstar_rl.modules.baselines`, its own encoder and U-Net), the paper's
+DP-EE as its authors built it, which never shares a cell with KStar's; the components suite's "no graph, no
 kinematics" is KStar's network with those parts off (`without_graph_and_kinematics`); in
 image mode, which reads no joint angle as state, that is the paper's DP-EE and reuses its cell.
 """
@@ -95,6 +98,8 @@ SUITES = {
         # Diffusion Policy itself (kstar_rl.modules.baselines): its own encoder and U-Net
         ("dp", {"policy": "dp"}),
     ],
+    # the robot's state through the graph alone (KStarConfig.graph_state) against the default
+    "state": [("kstar", {}), ("graph state", {"tcp_state": False})],
     "demos": [(str(n), {"demos": n}) for n in (20, 50, 100)],
     "chunk": [(str(m), {"chunk": m}) for m in (1, 2, 5)],
     "history": [(str(n), {"history": n}) for n in (0, 1, 2)],

@@ -22,7 +22,7 @@ from kstar_rl.envs.cameras import CameraConfig, recorded_zoom, zoom_pairs
 from kstar_rl.envs.controller import ControllerConfig
 from kstar_rl.envs.experts import make_expert, rollout
 from kstar_rl.envs.registration import make_task_env
-from kstar_rl.envs.tasks import make_task
+from kstar_rl.envs.tasks import check_task_options, make_task
 from kstar_rl.keys import SELF_COLLISION
 from kstar_rl.observation import PolicyObservation
 
@@ -47,9 +47,16 @@ class CollectionConfig:
     # ``address`` (Ray's multiprocessing Pool; this process still writes the store)
     backend: str = "local"
     address: str | None = None
+    # the task's constructor options as (name, value) pairs, e.g. (("start_posture", 0.3),)
+    # for varied start postures (`kstar_rl.envs.arm_variation`)
+    task_options: tuple[tuple[str, object], ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "zoom", zoom_pairs(self.zoom))
+        options = self.task_options
+        pairs = tuple(sorted(options.items() if isinstance(options, dict) else options))
+        object.__setattr__(self, "task_options", pairs)
+        check_task_options(self.task, dict(pairs))
 
     @classmethod
     def for_policy(cls, task: str, episodes: int, observation: PolicyObservation, **kw):
@@ -95,7 +102,11 @@ def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]
     try:
         if _WORKER_ENV.get("config") != config:
             env = make_task_env(
-                config.task, cameras=config.camera_config, image_size=config.image_size, record=True
+                config.task,
+                cameras=config.camera_config,
+                image_size=config.image_size,
+                record=True,
+                task_options=dict(config.task_options),
             )
             _WORKER_ENV.update(config=config, env=env, expert=make_expert(env))
         episode = rollout(_WORKER_ENV["env"], _WORKER_ENV["expert"], seed)
@@ -110,8 +121,11 @@ def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]
         return seed, None, f"{type(error).__name__}: {error}"
 
 
-def store_attributes(task: str, zoom: tuple[tuple[str, float], ...] = ()) -> dict:
-    """The dataset attributes of a new store for ``task`` (with its cameras' zoom, if any)."""
+def store_attributes(
+    task: str, zoom: tuple[tuple[str, float], ...] = (), task_options: tuple = ()
+) -> dict:
+    """The dataset attributes of a new store for ``task`` (with its cameras' zoom and the
+    task's options, if any)."""
     spec = make_task(task)
     attributes = {
         "robot": spec.robot,
@@ -121,6 +135,8 @@ def store_attributes(task: str, zoom: tuple[tuple[str, float], ...] = ()) -> dic
     }
     if zoom:
         attributes["camera_zoom"] = dict(zoom)
+    if task_options:
+        attributes["task_options"] = dict(task_options)
     return attributes
 
 
@@ -140,7 +156,9 @@ def collect(
     if config.backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {config.backend!r}")
     started = time.perf_counter()
-    storage = ZarrStorage(store, mode="a", attributes=store_attributes(config.task, config.zoom))
+    storage = ZarrStorage(
+        store, mode="a", attributes=store_attributes(config.task, config.zoom, config.task_options)
+    )
     if storage.attributes["task"] != config.task:
         raise ValueError(
             f"{store!r} holds {storage.attributes['task']!r} demonstrations, not {config.task!r}"

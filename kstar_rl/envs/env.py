@@ -170,13 +170,18 @@ class BimanualEnv(KeyframeEnv):
         mujoco.mj_resetData(model, data)
         data.qpos[:] = self.robot.home_qpos(model)
         self.task.reset(model, data, self.np_random)
+        start, posture = self.task.arm_variation.draw(self.np_random, self.robot)
+        if start is not None:
+            data.qpos[self.controller.qpos_rows] = start
         self._gripper_command = np.ones(len(self.robot.arm_names))
-        self.controller.hold(self.robot.home, self._gripper_command)
+        self.controller.hold(self.robot.home if start is None else start, self._gripper_command)
         mujoco.mj_forward(model, data)
         for _ in range(round(SETTLE_ON_RESET / model.opt.timestep)):
             mujoco.mj_step(model, data)
         self._steps = 0
-        return self._start_episode()
+        observation, info = self._start_episode()
+        self.ik_posture = posture  # the episode's own IK posture (None: seeded from the joints)
+        return observation, info
 
     def step(self, action):
         if self.action_mode == "keyframe":

@@ -122,6 +122,11 @@ class GymAlohaEnv(KeyframeEnv):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.task = make_task(task, **(task_options or {}))
+        if self.task.arm_variation.active:
+            raise ValueError(
+                f"{task!r} runs on gym-aloha's own reset: start_posture and ik_posture apply to "
+                "the library's own tasks only"
+            )
         if not isinstance(self.task, GymAlohaTask):
             raise ValueError(f"{task!r} is not a gym-aloha task; use BimanualEnv for it")
         self.robot = make_robot(self.task.robot)

@@ -15,6 +15,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
+from kstar_rl.envs.arm_variation import ArmVariation
 from kstar_rl.envs.scene import SceneConfig, geom_groups
 from kstar_rl.robots import BimanualRobot
 
@@ -69,6 +70,8 @@ class Task(abc.ABC):
     yaw_range: ClassVar[float] = 0.0
     max_keyframe_steps: ClassVar[int] = 25
     entry_point: ClassVar[str] = "kstar_rl.envs.env:BimanualEnv"
+    # varied start postures and IK postures (off by default; set by `make_task`'s options)
+    arm_variation: ArmVariation = ArmVariation()
 
     def __init__(self):
         self.frame: TaskFrame | None = None

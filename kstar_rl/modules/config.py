@@ -110,6 +110,10 @@ class KStarConfig:
     # low-dim mode: the joint angles are a state-encoder input (image mode never feeds them to
     # its state encoder; the graph and the joint head read them whenever they are on)
     joint_state: bool = True
+    # the TCP-pose history is a state-encoder input; False: the robot's state reaches the
+    # policy only through the graph (and the gripper openings), the supplement's backbone
+    # (vision + language) read literally
+    tcp_state: bool = True
     # observation ranges narrower than this are widened (MinMaxNormalize): a feature the
     # demonstrations hold nearly still must not be magnified into the network's input
     normalize_min_span: float = 0.05
@@ -160,6 +164,10 @@ class KStarConfig:
             )
         if not 0.0 <= self.loss_lambda <= 1.0:
             raise ValueError(f"loss_lambda must be in [0, 1], got {self.loss_lambda}")
+        if not self.tcp_state and not self.use_graph:
+            raise ValueError(
+                "tcp_state=False leaves the robot's state to the graph: use_graph must be on"
+            )
         if self.vision.shift < 0:
             raise ValueError(f"vision.shift must be >= 0 pixels, got {self.vision.shift}")
         if self.inference_steps < 1 or self.inference_steps > self.train_steps:
@@ -222,6 +230,11 @@ class KStarConfig:
         kinematic module, no joints in the state. The joint structure is what KStar adds."""
         return self.replace(use_graph=False, use_kinematics=False, joint_state=False)
 
+    def graph_state(self) -> KStarConfig:
+        """KStar as the supplement's backbone reads it: the robot state only through the graph
+        (and the grippers), no TCP-pose history in the state encoder."""
+        return self.replace(tcp_state=False)
+
     def without_graph_and_kinematics(self) -> KStarConfig:
         """The component ablation: KStar's network with the graph and the kinematic module
         off; in low-dim mode its state encoder still reads the joint angles."""
@@ -256,7 +269,7 @@ class KStarConfig:
         the grippers and TCP poses plus the configured cameras; either with the objects' poses
         only when ``object_poses`` is on, the joints whenever the graph or the kinematic module
         needs them, and the instruction's feature with language on."""
-        state = [GRIPPER, TCP_POSE]
+        state = [GRIPPER, TCP_POSE] if self.tcp_state else [GRIPPER]
         if self.observation_mode == "low_dim" and self.joint_state:
             state.insert(0, JOINT_POS)
         if self.object_poses:

@@ -1,5 +1,5 @@
 # recipes/reproduce.py — the paper's experiments at CPU scale (see the recipe's docstring)
-suite: main            # main, demos, chunk, history, lambda, components, all
+suite: main            # main, state, demos, chunk, history, lambda, components, all
 preset: cpu            # cpu (low-dim + object poses) or image_cpu (2 x 64 px RGB-D, no poses)
 variants: null         # a subset of the suite's variants, e.g. [dp_ee]; null: all
 tasks: [lift_ball, push_box, handover_item_easy, pick_laptop, sweep_dustpan]

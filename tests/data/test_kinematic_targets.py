@@ -35,7 +35,7 @@ def test_fk_of_label_targets_is_the_commanded_keyframe(lift_ball_store):
     path, ik_ok = lift_ball_store
     assert ik_ok, "the expert's keyframes must all be solvable for this check"
     errors = target_errors(path, "label")
-    assert len(errors.errors) > 10
+    assert len(errors.errors) >= 8  # two episodes of four keyframes with a next one
     assert errors.errors.max() < 0.005  # within 5 mm at every keyframe
 
 

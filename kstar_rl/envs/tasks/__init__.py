@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import inspect
 
+from kstar_rl.envs.arm_variation import OPTIONS as ARM_VARIATION_OPTIONS
+from kstar_rl.envs.arm_variation import ArmVariation
 from kstar_rl.envs.task import Task
 from kstar_rl.envs.tasks.aloha_handover_item_easy import AlohaHandoverItemEasy
 from kstar_rl.envs.tasks.aloha_lift_plate import AlohaLiftPlate
@@ -37,7 +39,7 @@ def check_task_options(name: str, options: dict) -> None:
         load_plugins()  # a worker process: the parent's plugins register it here too
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; expected one of {sorted(TASKS)}")
-    accepted = inspect.signature(TASKS[name]).parameters
+    accepted = [*inspect.signature(TASKS[name]).parameters, *ARM_VARIATION_OPTIONS]
     unknown = sorted(set(options) - set(accepted))
     if unknown:
         raise ValueError(
@@ -48,6 +50,10 @@ def check_task_options(name: str, options: dict) -> None:
 
 def make_task(name: str, **options) -> Task:
     """A fresh instance of the named task; ``options`` go to its constructor (e.g.
-    ``make_task("sweep_dustpan", grasp_assist=True)``)."""
+    ``make_task("sweep_dustpan", grasp_assist=True)``), except the arm-variation options every
+    task accepts (``start_posture``, ``ik_posture``: `kstar_rl.envs.arm_variation`)."""
     check_task_options(name, options)
-    return TASKS[name](**options)
+    variation = {k: options.pop(k) for k in ARM_VARIATION_OPTIONS if k in options}
+    task = TASKS[name](**options)
+    task.arm_variation = ArmVariation(**variation)
+    return task
