@@ -205,6 +205,19 @@ def test_in_place_overwrite_of_rows(store_path):
         storage.set([20, 21], row)
 
 
+def test_a_lazy_reader_holding_decoded_chunks_reads_an_in_place_write(store_path):
+    rng = np.random.default_rng(6)
+    storage = _write(store_path, [synthetic_episode(rng, 10)], cache=False)
+    before = storage.get(slice(0, 10)).clone()  # decodes the chunks and keeps them
+    assert storage._reader.cached_bytes > 0
+    changed = before[2:4].clone()
+    changed["joint_pos"] += 1.0
+    storage.set(slice(2, 4), changed)
+    after = storage.get(slice(0, 10))
+    np.testing.assert_allclose(after["joint_pos"][2:4].numpy(), changed["joint_pos"].numpy())
+    np.testing.assert_allclose(after["joint_pos"][4:].numpy(), before["joint_pos"][4:].numpy())
+
+
 def test_uncommitted_rows_are_ignored_and_dropped(store_path):
     rng = np.random.default_rng(6)
     episodes = [synthetic_episode(rng, 15), synthetic_episode(rng, 15)]

@@ -102,7 +102,8 @@ def test_dp_reads_no_joint_angle_and_its_chunk_is_padded_to_the_horizon():
         "ddpm",
         100,
     )
-    assert DiffusionPolicyConfig.cpu().horizon == 16  # Diffusion Policy's horizon
+    assert DiffusionPolicyConfig.cpu().horizon == 4  # three levels: a multiple of 4
+    assert DiffusionPolicyConfig.cpu(min_horizon=16).horizon == 16  # Diffusion Policy's own
     assert DiffusionPolicyConfig.cpu(chunk=5, min_horizon=4).horizon == 8
     assert DiffusionPolicyConfig.cpu(min_horizon=2, down_dims=(16, 32), n_groups=8).horizon == 2
     model = DiffusionPolicy(config)  # horizon 4

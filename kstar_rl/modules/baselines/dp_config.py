@@ -65,8 +65,10 @@ class DiffusionPolicyConfig:
     observation_mode: str = "image"
     history: int = 1  # Diffusion Policy's observation horizon of 2 frames (keyframes here)
     chunk: int = 2  # end-effector keyframes predicted, as KStar predicts them
-    # the U-Net's sequence length (Diffusion Policy's horizon, 16): the chunk padded to it
-    min_horizon: int = 16
+    # the U-Net's shortest sequence: the chunk is padded to it (and to a multiple of the U-Net's
+    # downsampling, 4 for three levels, the only padding it needs); 16 is Diffusion Policy's
+    # horizon of dense actions, 8x the compute for a 2-keyframe chunk
+    min_horizon: int = 0
     n_objects: int = 1
     object_poses: bool = False  # privileged object poses (low-dim mode)
     normalize_min_span: float = 0.05  # as KStar's normaliser (MinMaxNormalize)
