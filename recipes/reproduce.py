@@ -29,9 +29,10 @@ the preset's policy observes them, into ``<data_dir>/<task>_<demos>[_<preset>].z
 out_dir holds one preset (a cell trained with another is refused). DP-EE in ``main`` is the
 KStar without its joint structure (`KStarConfig.dp_ee`: no joint angles at all); ``dp`` is
 Diffusion Policy itself (`kstar_rl.modules.baselines`, its own encoder and U-Net), the paper's
-DP-EE as its authors built it, which never shares a cell with KStar's; the components suite's "no graph, no
-kinematics" is KStar's network with those parts off (`without_graph_and_kinematics`); in
-image mode, which reads no joint angle as state, that is the paper's DP-EE and reuses its cell.
+DP-EE as its authors built it, which never shares a cell with KStar's; the components suite's
+"no graph, no kinematics" is KStar's network with those parts off
+(`without_graph_and_kinematics`); in image mode, which reads no joint angle as state, that is
+``dp_ee`` and reuses its cell.
 """
 
 from __future__ import annotations

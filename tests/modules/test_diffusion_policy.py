@@ -146,7 +146,7 @@ def test_the_noise_prediction_loss_falls():
 
 def test_a_fitted_policy_samples_its_labels_as_env_keyframes():
     config = DiffusionPolicyConfig.cpu(**TINY_UNET, prediction_type="sample")
-    model, batch, history = fit(config, 120)
+    model, batch, _ = fit(config, 120)
     actions, joints = model.sample(batch["observation"][:3])
     assert actions.shape == (3, config.chunk, 16) and joints is None
     torch.testing.assert_close(actions[..., :3], batch["action"][:3, :, :3], atol=0.05, rtol=0)
