@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 from pathlib import Path
 
 import torch
@@ -38,10 +39,11 @@ def config_to_dict(config: KStarConfig | DiffusionPolicyConfig) -> dict:
     return out
 
 
-def config_from_dict(values: dict) -> KStarConfig | DiffusionPolicyConfig:
+def config_from_dict(values: dict, strict: bool = False) -> KStarConfig | DiffusionPolicyConfig:
     """The config of a checkpoint (KStar's when it names no policy); fields it predates take
     their defaults, except that low-dim KStar policies trained before ``object_poses`` existed
-    did read the object poses, and training values once kept in the model config are ignored."""
+    did read the object poses, and training values once kept in the model config are ignored.
+    ``strict``: a key the config does not have is refused by name (a hand-edited typo)."""
     values = dict(values)
     name = values.pop("policy", "kstar")
     if name not in CONFIGS:
@@ -54,6 +56,14 @@ def config_from_dict(values: dict) -> KStarConfig | DiffusionPolicyConfig:
         values.setdefault("object_poses", values.get("observation_mode") == "low_dim")
     known = {f.name for f in dataclasses.fields(config_class)}
     known_vision = {f.name for f in dataclasses.fields(vision_class)}
+    unknown = sorted(set(values) - known) + sorted(
+        f"vision.{k}" for k in set(vision) - known_vision
+    )
+    if strict and unknown:
+        raise ValueError(
+            f"the {config_class.__name__} holds no {', '.join(map(repr, unknown))}; its fields "
+            f"are {sorted(known)}"
+        )
     vision = {k: v for k, v in vision.items() if k in known_vision}
     return config_class(
         vision=vision_class(**vision), **{k: v for k, v in values.items() if k in known}
@@ -74,8 +84,17 @@ def save_checkpoint(path: str | Path, state: dict) -> None:
 
 
 def load_checkpoint(path: str | Path) -> dict:
-    """The checkpoint's dict, every tensor on the CPU."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    """The checkpoint's dict, every tensor on the CPU. A file holding anything but tensors,
+    numbers, strings and plain containers is refused: unpickling it could run its code."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as error:
+        raise ValueError(
+            f"{path}: refused: it holds Python objects other than tensors, numbers, strings "
+            "and plain containers, and loading those would run code stored in the file. A "
+            "kstar_rl checkpoint holds none; load only files you trust, and only with torch "
+            "itself"
+        ) from error
     if state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(
             f"{path}: checkpoint format {state.get('format')!r}, expected {CHECKPOINT_FORMAT}"

@@ -92,7 +92,7 @@ def load_pretrained(source: str | Path, device: str = "cpu") -> KStarDiffuser:
             f"{directory / CONFIG_FILE}: format {config.get('format')!r}, "
             f"expected {PRETRAINED_FORMAT}"
         )
-    model_config = config_from_dict(config["model"])
+    model_config = config_from_dict(config["model"], strict=True)
     statistics = as_tensors(json.loads((directory / STATISTICS_FILE).read_text()))
     instructions = (
         load_file(str(directory / INSTRUCTIONS_FILE))

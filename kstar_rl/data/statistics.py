@@ -12,6 +12,7 @@ import torch
 import zarr
 
 from kstar_rl.data.encoding import is_image
+from kstar_rl.data.layout import StoreError
 
 STAT_NAMES = ("min", "max", "mean", "std")
 BLOCK_ROWS = 1 << 16
@@ -23,14 +24,23 @@ def is_statistic_key(array: zarr.Array) -> bool:
     return dtype.kind in "fiu" and not is_image(dtype, tuple(array.shape[1:]))
 
 
-def array_statistics(array: zarr.Array, rows: int) -> dict[str, list]:
-    """min, max, mean, std over the first ``rows`` rows, per feature (shape = frame shape)."""
+def array_statistics(array: zarr.Array, rows: int, source: str = "") -> dict[str, list]:
+    """min, max, mean, std over the first ``rows`` rows, per feature (shape = frame shape).
+    A block that fails to decode raises a `StoreError` naming ``source``, the array and rows."""
     if rows <= 0:
         raise ValueError("statistics of an empty array are undefined")
     count, total, squares = 0, 0.0, 0.0
     low = high = None
     for start in range(0, rows, BLOCK_ROWS):
-        block = np.asarray(array[start : min(start + BLOCK_ROWS, rows)], dtype=np.float64)
+        stop = min(start + BLOCK_ROWS, rows)
+        try:
+            block = np.asarray(array[start:stop], dtype=np.float64)
+        except Exception as error:  # the codec's bare error: say where the damage is
+            raise StoreError(
+                f"{source!r}: array {array.path!r} rows {start}..{stop - 1} could not be read "
+                f"for statistics ({type(error).__name__}: {error}); check the store with "
+                "python -m kstar_rl.data.verify"
+            ) from error
         count += len(block)
         total = total + block.sum(axis=0)
         squares = squares + np.square(block).sum(axis=0)

@@ -421,7 +421,7 @@ class ZarrStorage(Storage):
         if len(self) == 0:
             raise StoreError(f"{self.store_path!r} is empty: no statistics")
         keys = {
-            path: array_statistics(array, len(self))
+            path: array_statistics(array, len(self), self.store_path)
             for path, array in self._arrays.items()
             if is_statistic_key(array) and path.split("/")[0] not in IMAGE_MODALITIES
         }

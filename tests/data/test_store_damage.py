@@ -131,3 +131,12 @@ def test_missing_chunks_are_found_under_either_chunk_naming(tmp_path, separator)
     Path(tmp_path, "store.zarr", "x", array.metadata.encode_chunk_key((1, 0))).unlink()
     assert missing_chunks(array, 8) == [(2, 4)]
     assert missing_chunks(array, 2) == []
+
+
+def test_a_corrupted_chunk_met_by_the_statistics_pass_is_named(store):
+    chunk = _chunk_file(store, "joint_pos", 0, 0)
+    chunk.write_bytes(np.random.default_rng(2).bytes(chunk.stat().st_size))
+    storage = ZarrStorage(store)
+    storage._info.pop("statistics", None)  # as a store whose statistics were never written
+    with pytest.raises(StoreError, match=r"array 'data/joint_pos' rows 0\.\.30 could not be read"):
+        storage.statistics(write=False)

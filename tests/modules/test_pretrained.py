@@ -91,3 +91,22 @@ def test_what_is_not_a_pretrained_policy_is_refused_by_name(tmp_path):
     )
     with pytest.raises(ValueError, match="format 99, expected 1"):
         load_pretrained(folder)
+
+
+def test_an_unknown_key_in_a_hand_edited_config_is_refused_by_name(tmp_path):
+    folder = KStarDiffuser(KStarConfig.cpu(**SMALL)).save_pretrained(tmp_path / "policy")
+    config = json.loads((folder / "config.json").read_text())
+    config["model"]["denoiser_hiden"] = 64  # a typo of denoiser_hidden
+    config["model"]["vision"]["layer"] = 3
+    (folder / "config.json").write_text(json.dumps(config))
+    with pytest.raises(ValueError, match=r"holds no 'denoiser_hiden', 'vision\.layer'"):
+        load_pretrained(folder)
+
+
+def test_a_checkpoint_holding_python_objects_is_refused_in_the_librarys_words(tmp_path):
+    from kstar_rl.checkpoints import CHECKPOINT_FORMAT, load_checkpoint
+
+    path = tmp_path / "final.pt"
+    torch.save({"format": CHECKPOINT_FORMAT, "hook": SMALL.items}, path)  # a callable
+    with pytest.raises(ValueError, match=r"refused: it holds Python objects other than tensors"):
+        load_checkpoint(path)
