@@ -585,7 +585,7 @@ def cell_lines(results: list[dict]) -> list[str]:
     return [*lines, ""]
 
 
-BASELINES = {"dp_ee": "DP-EE (KStar without graph, kinematics, joints)", "dp": "Diffusion Policy"}
+BASELINES = {"dp_ee": "DP-EE", "dp": "Diffusion Policy"}  # DP-EE: KStar without joint structure
 
 
 def gap_lines(results: list[dict], tasks: list[str]) -> list[str]:

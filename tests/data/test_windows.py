@@ -85,10 +85,17 @@ def test_transform_reads_commanded_actions_before_each_target(storage):
     sample = KeyframeWindow(2, 2, observation_keys=("joint_pos",))(frames)
     assert sample["action"].shape == (4, 2, 16)
     # anchor 1 targets frames 12 and 19: labels are the commands stored at frames 4 and 11,
-    # joint targets stay those at the keyframes themselves
+    # joint targets the IK solutions of those commands, stored beside them
     every = storage.get(torch.arange(len(storage)))
     torch.testing.assert_close(sample["action"][1], every["action"][[4, 11]])
-    torch.testing.assert_close(sample["target_joint_pos"][1], every["joint_pos"][[12, 19]])
+    torch.testing.assert_close(sample["target_joint_pos"][1], every["joint_command"][[4, 11]])
+    # the old target, the joints measured at the keyframes themselves, as a switch
+    measured = KeyframeWindow(2, 2, observation_keys=("joint_pos",), joint_target="measured")
+    torch.testing.assert_close(
+        measured(frames)["target_joint_pos"][1], every["joint_pos"][[12, 19]]
+    )
+    with pytest.raises(ValueError, match="joint_target must be one of"):
+        KeyframeWindow(2, 2, joint_target="reached")
     with pytest.raises(ValueError, match=r"needs frames of shape \[B, 7\]"):
         KeyframeWindow(2, 2)(frames[:, :5])
     with pytest.raises(ValueError, match="action_source"):

@@ -291,7 +291,10 @@ def test_reproduce_at_tiny_scale(reproduced):
     assert "| kstar, kept-back seeds |" in table and "| dp_ee, kept-back seeds |" in table
     assert "KStar minus DP-EE, mean over 1 task:" in table
     assert "KStar minus DP-EE on the kept-back seeds, mean over 1 task:" in table
-    assert "One training seed on lift_ball:" in table
+    assert "One training seed of KStar or DP-EE on lift_ball:" in table
+    # Diffusion Policy itself, its own cell (never KStar's), and its gap
+    assert "main       dp " in printed and "| main | dp | lift_ball | 0 | 4: " in table
+    assert "KStar minus Diffusion Policy, mean over 1 task:" in table
     assert "| main | kstar | lift_ball | 0 | 4: " in table  # the per-cell rows
     # progress reaches Hydra's log file a line at a time, not only the console
     assert "main       kstar" in (tmp_path / "out" / "reproduce.log").read_text()
@@ -302,7 +305,7 @@ def test_reproduce_at_tiny_scale(reproduced):
     assert [
         e.seed for e in EvaluationReport.read_json(kept_file / "lift_ball_evaluation.json").episodes
     ] == [200000]
-    assert {r["variant"] for r in results} == {"kstar", "dp_ee"}
+    assert {r["variant"] for r in results} == {"kstar", "dp_ee", "dp"}
     assert [s for s, _ in results[0]["evaluations"]] == [4]
     assert (tmp_path / "out" / "main_bars.png").exists()
     assert (tmp_path / "out" / "main_curves.png").exists()
