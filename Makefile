@@ -46,6 +46,8 @@ bench: $(STAMP)
 	$(PY) bench/policy.py
 	$(PY) bench/sweep_friction.py
 	$(PY) bench/action_labels.py
+	$(PY) bench/kinematic_targets.py
+	$(PY) bench/baselines.py
 
 clean:
 	rm -rf $(VENV) outputs .pytest_cache .ruff_cache

@@ -12,10 +12,9 @@ robin (one call of each in turn), so a slow spell of the machine hits every row 
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
+from policy import round_robin  # bench/policy.py: the same round-robin timing
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from kstar_rl.modules import KStarActor
@@ -71,18 +70,6 @@ def calls(preset: str) -> tuple[dict, dict]:
         out[f"{name}: training step"] = train_step
         out[f"{name}: keyframe"] = keyframe
     return out, sizes
-
-
-def round_robin(calls: dict, repeats: int) -> dict:
-    samples: dict = {name: [] for name in calls}
-    for fn in calls.values():
-        fn()
-    for _ in range(repeats):
-        for name, fn in calls.items():
-            start = time.perf_counter()
-            fn()
-            samples[name].append((time.perf_counter() - start) * 1e3)
-    return {name: statistics.median(s) for name, s in samples.items()}
 
 
 def main() -> None:

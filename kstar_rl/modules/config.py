@@ -50,6 +50,20 @@ CPU_SCALE = dict(
 )
 
 
+def check_policy_config(config, **choices) -> None:
+    """Refuse a policy config whose named fields are not among their ``choices``, or whose
+    history or chunk is out of range (every policy config checks these alike)."""
+    for name, allowed in choices.items():
+        if getattr(config, name) not in allowed:
+            raise ValueError(
+                f"{name} must be one of {sorted(allowed)}, got {getattr(config, name)!r}"
+            )
+    if config.history < 0 or config.chunk < 1:
+        raise ValueError(
+            f"history must be >= 0 and chunk >= 1, got {config.history}, {config.chunk}"
+        )
+
+
 @dataclass(frozen=True)
 class VisionConfig:
     """ViT trained from scratch over multi-view RGB-D (Table B, vision column)."""
@@ -147,21 +161,13 @@ class KStarConfig:
     loss_lambda: float = 0.9
 
     def __post_init__(self):
-        checks = [
-            (self.observation_mode in OBSERVATION_MODES, "observation_mode", OBSERVATION_MODES),
-            (self.graph_encoder in GRAPH_ENCODERS, "graph_encoder", GRAPH_ENCODERS),
-            (self.sampler in SAMPLERS, "sampler", SAMPLERS),
-            (self.prediction_type in PREDICTION_TYPES, "prediction_type", PREDICTION_TYPES),
-        ]
-        for ok, name, allowed in checks:
-            if not ok:
-                raise ValueError(
-                    f"{name} must be one of {sorted(allowed)}, got {getattr(self, name)!r}"
-                )
-        if self.history < 0 or self.chunk < 1:
-            raise ValueError(
-                f"history must be >= 0 and chunk >= 1, got {self.history}, {self.chunk}"
-            )
+        check_policy_config(
+            self,
+            observation_mode=OBSERVATION_MODES,
+            graph_encoder=GRAPH_ENCODERS,
+            sampler=SAMPLERS,
+            prediction_type=PREDICTION_TYPES,
+        )
         if not 0.0 <= self.loss_lambda <= 1.0:
             raise ValueError(f"loss_lambda must be in [0, 1], got {self.loss_lambda}")
         if not self.tcp_state and not self.use_graph:

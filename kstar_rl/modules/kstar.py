@@ -100,6 +100,46 @@ def action_position_bounds(tcp_bounds, statistics: dict | None) -> tuple[torch.T
 REDUCTIONS = ("mean", "sum", "none")
 
 
+def check_low_dim(
+    observation: TensorDictBase, keys, frame_shapes: dict, config, robot_name: str
+) -> None:
+    """Raise naming the key when one of ``keys`` of a ``[B]`` observation is missing, is not
+    ``[B, history + 1, *frame_shapes[key]]`` or holds NaN or inf."""
+    if not isinstance(observation, TensorDictBase) or observation.batch_dims != 1:
+        raise ValueError("the observation must be a TensorDict with one batch dim [B]")
+    for key in keys:
+        if key not in observation.keys():
+            raise KeyError(f"the batch has no ('observation', {key!r})")
+        value = observation.get(key)
+        expected = (config.timesteps, *frame_shapes[key])
+        if tuple(value.shape[1:]) != expected:
+            raise ValueError(
+                f"('observation', {key!r}) must be [B, {', '.join(map(str, expected))}] "
+                f"for {robot_name} with history {config.history}, got {list(value.shape)}"
+            )
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise ValueError(f"('observation', {key!r}) holds NaN or inf")
+
+
+def checked_action(batch: TensorDictBase, reduction: str, chunk: int, env_dim: int) -> torch.Tensor:
+    """A training batch's ``action`` ``[B, chunk, env_dim]``, after checking the reduction, the
+    batch's keys and the action's shape and values (each error names what is wrong)."""
+    if reduction not in REDUCTIONS:
+        raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
+    for key in (OBSERVATION, ACTION):
+        if key not in batch.keys():
+            raise KeyError(f"the batch has no {key!r}")
+    action = batch.get(ACTION)
+    if tuple(action.shape[1:]) != (chunk, env_dim):
+        raise ValueError(
+            f"'action' must be [B, {chunk}, {env_dim}] (chunk x env keyframe), "
+            f"got {list(action.shape)}"
+        )
+    if not torch.isfinite(action).all():
+        raise ValueError("'action' holds NaN or inf")
+    return action
+
+
 def masked_mean(squared: torch.Tensor, valid: torch.Tensor, reduction: str) -> torch.Tensor:
     """Mean of ``squared [B, m, D]`` over the entries where ``valid [B, m, 1]`` is 1: over the
     whole batch ("mean"), or per sample ("none"; "sum" adds those)."""
@@ -296,22 +336,8 @@ class KStarDiffuser(nn.Module):
 
     def validate(self, observation: TensorDictBase) -> None:
         """Raise naming the key when the observation is missing, misshapen or not finite."""
-        if not isinstance(observation, TensorDictBase) or observation.batch_dims != 1:
-            raise ValueError("the observation must be a TensorDict with one batch dim [B]")
-        timesteps = self.config.timesteps
-        for key in self.required_keys():
-            if key not in observation.keys():
-                raise KeyError(f"the batch has no ('observation', {key!r})")
-            value = observation.get(key)
-            expected = (timesteps, *self.frame_shapes[key])
-            if tuple(value.shape[1:]) != expected:
-                raise ValueError(
-                    f"('observation', {key!r}) must be [B, {', '.join(map(str, expected))}] "
-                    f"for {self.robot.name} with history {self.config.history}, "
-                    f"got {list(value.shape)}"
-                )
-            if value.is_floating_point() and not torch.isfinite(value).all():
-                raise ValueError(f"('observation', {key!r}) holds NaN or inf")
+        check_low_dim(observation, self.required_keys(), self.frame_shapes, self.config,
+                      self.robot.name)  # fmt: skip
 
     # -- the network -----------------------------------------------------------------------
     def condition(self, observation: TensorDictBase) -> Conditioning:
@@ -358,20 +384,8 @@ class KStarDiffuser(nn.Module):
         ``reduction``: ``"mean"`` over every unpadded keyframe of the batch (a sample counts by
         its unpadded keyframes), ``"none"`` one value per sample ``[B]`` (the mean over its own
         unpadded keyframes; 0 for a sample that is all padding), ``"sum"`` the sum of those."""
-        if reduction not in REDUCTIONS:
-            raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
         c = self.config
-        for key in (OBSERVATION, ACTION):
-            if key not in batch.keys():
-                raise KeyError(f"the batch has no {key!r}")
-        action = batch.get(ACTION)
-        if tuple(action.shape[1:]) != (c.chunk, self.codec.env_dim):
-            raise ValueError(
-                f"'action' must be [B, {c.chunk}, {self.codec.env_dim}] (chunk x env keyframe), "
-                f"got {list(action.shape)}"
-            )
-        if not torch.isfinite(action).all():
-            raise ValueError("'action' holds NaN or inf")
+        action = checked_action(batch, reduction, c.chunk, self.codec.env_dim)
         pad = batch.get(ACTION_IS_PAD, None)
         valid = (
             torch.ones(action.shape[:2], device=action.device)

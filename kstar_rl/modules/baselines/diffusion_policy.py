@@ -43,7 +43,14 @@ from kstar_rl.modules.baselines.conditional_unet1d import ConditionalUnet1D
 from kstar_rl.modules.baselines.dp_config import DiffusionPolicyConfig
 from kstar_rl.modules.baselines.resnet_encoder import RgbEncoder
 from kstar_rl.modules.diffusion import ChunkDiffusion
-from kstar_rl.modules.kstar import POSE_DIM, REDUCTIONS, action_position_bounds, default_bounds
+from kstar_rl.modules.kstar import (
+    POSE_DIM,
+    REDUCTIONS,
+    action_position_bounds,
+    check_low_dim,
+    checked_action,
+    default_bounds,
+)
 from kstar_rl.robots import make_robot
 from kstar_rl.transforms import MinMaxNormalize
 
@@ -113,21 +120,9 @@ class DiffusionPolicy(nn.Module):
     # -- inputs ----------------------------------------------------------------------------
     def validate(self, observation: TensorDictBase) -> None:
         """Raise naming the key when the observation is missing, misshapen or not finite."""
-        if not isinstance(observation, TensorDictBase) or observation.batch_dims != 1:
-            raise ValueError("the observation must be a TensorDict with one batch dim [B]")
-        t = self.config.timesteps
-        for key in self.observation.state:
-            if key not in observation.keys():
-                raise KeyError(f"the batch has no ('observation', {key!r})")
-            value = observation.get(key)
-            expected = (t, *self.frame_shapes[key])
-            if tuple(value.shape[1:]) != expected:
-                raise ValueError(
-                    f"('observation', {key!r}) must be [B, {', '.join(map(str, expected))}] "
-                    f"with history {self.config.history}, got {list(value.shape)}"
-                )
-            if not torch.isfinite(value).all():
-                raise ValueError(f"('observation', {key!r}) holds NaN or inf")
+        check_low_dim(
+            observation, self.observation.state, self.frame_shapes, self.config, self.robot.name
+        )
         present = set(observation.keys(include_nested=True))
         for camera in self.cameras:
             if (RGB, camera) not in present:
@@ -171,20 +166,8 @@ class DiffusionPolicy(nn.Module):
     ) -> dict:
         """``diffusion_mse``: the MSE of the predicted noise (or clean chunk) over the whole
         padded horizon, as Diffusion Policy trains (no mask); ``reduction`` as `KStarDiffuser`'s."""
-        if reduction not in REDUCTIONS:
-            raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
         c = self.config
-        for key in (OBSERVATION, ACTION):
-            if key not in batch.keys():
-                raise KeyError(f"the batch has no {key!r}")
-        action = batch.get(ACTION)
-        if tuple(action.shape[1:]) != (c.chunk, self.codec.env_dim):
-            raise ValueError(
-                f"'action' must be [B, {c.chunk}, {self.codec.env_dim}] (chunk x env keyframe), "
-                f"got {list(action.shape)}"
-            )
-        if not torch.isfinite(action).all():
-            raise ValueError("'action' holds NaN or inf")
+        action = checked_action(batch, reduction, c.chunk, self.codec.env_dim)
         clean = self.padded(self.codec.encode(action.float()))
         noisy, noise, step = self.diffusion.add_noise(clean, generator)
         predicted = self.unet(noisy, step, self.global_condition(batch.get(OBSERVATION)))

@@ -20,11 +20,10 @@ from dataclasses import dataclass, field
 
 from kstar_rl.envs.cameras import zoom_pairs
 from kstar_rl.keys import GRIPPER, OBJECT_STATE, TCP_POSE
+from kstar_rl.modules.config import OBSERVATION_MODES, PREDICTION_TYPES, check_policy_config
 from kstar_rl.modules.diffusion import SCHEDULERS
 from kstar_rl.observation import PolicyObservation
 
-OBSERVATION_MODES = ("low_dim", "image")
-PREDICTION_TYPES = ("epsilon", "sample")
 PAPER_CAMERAS = ("front", "overhead", "wrist_left", "wrist_right", "over_shoulder_left",
                  "over_shoulder_right")  # fmt: skip
 
@@ -85,20 +84,12 @@ class DiffusionPolicyConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "down_dims", tuple(int(d) for d in self.down_dims))
-        checks = [
-            (self.observation_mode in OBSERVATION_MODES, "observation_mode", OBSERVATION_MODES),
-            (self.sampler in SCHEDULERS, "sampler", tuple(SCHEDULERS)),
-            (self.prediction_type in PREDICTION_TYPES, "prediction_type", PREDICTION_TYPES),
-        ]
-        for ok, name, allowed in checks:
-            if not ok:
-                raise ValueError(
-                    f"{name} must be one of {sorted(allowed)}, got {getattr(self, name)!r}"
-                )
-        if self.history < 0 or self.chunk < 1:
-            raise ValueError(
-                f"history must be >= 0 and chunk >= 1, got {self.history}, {self.chunk}"
-            )
+        check_policy_config(
+            self,
+            observation_mode=OBSERVATION_MODES,
+            sampler=SCHEDULERS.keys(),
+            prediction_type=PREDICTION_TYPES,
+        )
         if not self.down_dims or any(
             d < self.n_groups or d % self.n_groups for d in self.down_dims
         ):
