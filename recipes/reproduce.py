@@ -549,8 +549,7 @@ def markdown(
             mean_text = f"{np.mean(means):.1f}" if means else "not run"
             lines.append(f"| {label} | " + " | ".join(row) + f" | {mean_text} | {paper_text} |")
         lines.append("")
-        if suite == "main":
-            lines += gap_lines(results, tasks)
+        lines += gap_lines(results, tasks, suite)
     if not_run:
         lines += ["## Not run", "", *(f"- {cell}" for cell in not_run), ""]
     return "\n".join(lines + cell_lines(results))
@@ -585,39 +584,51 @@ def cell_lines(results: list[dict]) -> list[str]:
     return [*lines, ""]
 
 
-BASELINES = {"dp_ee": "DP-EE", "dp": "Diffusion Policy"}  # DP-EE: KStar without joint structure
+# per suite, the differences its table states with an interval: (minuend, subtrahend, label)
+GAPS = {
+    "main": [
+        ("kstar", "dp_ee", "KStar minus DP-EE"),  # DP-EE: KStar without its joint structure
+        ("kstar", "dp", "KStar minus Diffusion Policy"),
+    ],
+    "components": [
+        ("full", "no kinematics", "full minus no kinematics (the kinematic module)"),
+        ("full", "no graph, no kinematics", "full minus no graph, no kinematics (both parts)"),
+        ("no kinematics", "no graph, no kinematics", "no kinematics minus neither (the graph)"),
+    ],
+    "state": [("graph state", "kstar", "graph state minus KStar")],
+}
 
 
-def gap_lines(results: list[dict], tasks: list[str]) -> list[str]:
-    """KStar's mean success minus each baseline's (DP-EE, Diffusion Policy) over the tasks,
-    with its bootstrap interval, on the first evaluation's seeds and (where every cell has them)
-    the kept-back ones; a baseline is left out while one of its or KStar's main cells lacks
-    per-episode outcomes (or is not run)."""
+def gap_lines(results: list[dict], tasks: list[str], suite: str = "main") -> list[str]:
+    """The suite's differences (`GAPS`) in mean success over the tasks, with a bootstrap
+    interval, on the first evaluation's seeds and (where every cell has them) the kept-back
+    ones; a difference is left out while one of its cells lacks per-episode outcomes (or is
+    not run)."""
     lines = []
-    seeds = Counter((r["variant"], r["task"]) for r in results if r["suite"] == "main")
-    for baseline, label in BASELINES.items():
+    seeds = Counter((r["variant"], r["task"]) for r in results if r["suite"] == suite)
+    for first, second, label in GAPS.get(suite, []):
         for where, outcomes_of in (
             ("", lambda r: r.get("outcomes")),
             (" on the kept-back seeds", lambda r: (r.get("keptback") or {}).get("outcomes")),
         ):
             outcomes: dict = {}
             for r in results:
-                if r["suite"] == "main":
+                if r["suite"] == suite:
                     outcomes.setdefault((r["variant"], r["task"]), []).append(outcomes_of(r))
-            per_policy = [[outcomes.get((v, t), []) for t in tasks] for v in ("kstar", baseline)]
+            per_policy = [[outcomes.get((v, t), []) for t in tasks] for v in (first, second)]
             if not all(runs and all(runs) for policy in per_policy for runs in policy):
                 continue
             gap, low, high = mean_gap_interval(*per_policy)
             lines.append(
-                f"KStar minus {label}{where}, mean over {len(tasks)} "
+                f"{label}{where}, mean over {len(tasks)} "
                 f"task{'s' * (len(tasks) != 1)}: {100 * gap:+.1f} points (95% interval "
                 f"{100 * low:+.1f} to {100 * high:+.1f}; bootstrap over training seeds, then "
                 "episodes)."
             )
-        single = [t for t in tasks if min(seeds[("kstar", t)], seeds[(baseline, t)]) == 1]
+        single = [t for t in tasks if min(seeds[(first, t)], seeds[(second, t)]) == 1]
         if lines and single:
             lines.append(
-                f"One training seed of KStar or {label} on {', '.join(single)}: there the "
+                f"One training seed of {first} or {second} on {', '.join(single)}: there the "
                 "interval carries the evaluation's noise only, not the spread between runs."
             )
     return [*lines, ""] if lines else []

@@ -291,7 +291,7 @@ def test_reproduce_at_tiny_scale(reproduced):
     assert "| kstar, kept-back seeds |" in table and "| dp_ee, kept-back seeds |" in table
     assert "KStar minus DP-EE, mean over 1 task:" in table
     assert "KStar minus DP-EE on the kept-back seeds, mean over 1 task:" in table
-    assert "One training seed of KStar or DP-EE on lift_ball:" in table
+    assert "One training seed of kstar or dp_ee on lift_ball:" in table
     # Diffusion Policy itself, its own cell (never KStar's), and its gap
     assert "main       dp " in printed and "| main | dp | lift_ball | 0 | 4: " in table
     assert "KStar minus Diffusion Policy, mean over 1 task:" in table
