@@ -8,7 +8,9 @@ declares its settings as `Setting` rules; `check_settings` tests them all and ra
 
 from __future__ import annotations
 
+import functools
 import os
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +20,26 @@ from kstar_rl.plugins import load_plugins
 
 class SettingsError(ValueError):
     """One or more recipe settings with a value the recipe cannot use."""
+
+
+BAD_SETTINGS_STATUS = 2  # the exit status of a recipe refusing its settings (as argparse's)
+
+
+def exits_on_bad_settings(function: Callable) -> Callable:
+    """Wrap a recipe's hydra ``main``: a `SettingsError` prints as its message alone and the
+    process exits with status 2; ``HYDRA_FULL_ERROR=1`` lets it raise, traceback and all."""
+
+    @functools.wraps(function)
+    def wrapped(*args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except SettingsError as error:
+            if os.environ.get("HYDRA_FULL_ERROR") == "1":
+                raise
+            print(error, file=sys.stderr)
+            sys.exit(BAD_SETTINGS_STATUS)
+
+    return wrapped
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,15 @@ from tqdm import tqdm
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.envs.scene import CAMERAS
-from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, SEED, Setting, check_settings
+from kstar_rl.recipe_settings import (
+    COUNT,
+    FLAG,
+    IMPORTS,
+    SEED,
+    Setting,
+    check_settings,
+    exits_on_bad_settings,
+)
 from kstar_rl.training import PRESETS
 
 SETTINGS = {
@@ -53,6 +61,7 @@ SETTINGS = {
 
 
 @hydra.main(config_path="config", config_name="collect_demos", version_base=None)
+@exits_on_bad_settings
 def main(cfg: DictConfig) -> None:
     check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "collect_demos")
     tasks = list(cfg.tasks)

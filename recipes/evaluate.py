@@ -33,7 +33,15 @@ from kstar_rl.envs.tasks import TASKS
 from kstar_rl.evaluation import BACKENDS, COLLECTORS, evaluate
 from kstar_rl.modules.config import SAMPLERS
 from kstar_rl.pretrained import is_pretrained_folder, pretrained_tasks
-from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, SEED, Setting, check_settings
+from kstar_rl.recipe_settings import (
+    COUNT,
+    FLAG,
+    IMPORTS,
+    SEED,
+    Setting,
+    check_settings,
+    exits_on_bad_settings,
+)
 from kstar_rl.training import load_checkpoint, load_policy
 
 SETTINGS = {
@@ -59,6 +67,7 @@ SETTINGS = {
 
 
 @hydra.main(config_path="config", config_name="evaluate", version_base=None)
+@exits_on_bad_settings
 def main(cfg: DictConfig) -> None:
     check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "evaluate")
     if cfg.task:

@@ -17,7 +17,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 
 from kstar_rl.data.lerobot import LeRobotMapping, export_lerobot, import_lerobot
-from kstar_rl.recipe_settings import FLAG, IMPORTS, Setting, check_settings
+from kstar_rl.recipe_settings import FLAG, IMPORTS, Setting, check_settings, exits_on_bad_settings
 
 MAPPINGS = {"aloha": LeRobotMapping.aloha}
 SETTINGS = {
@@ -36,6 +36,7 @@ SETTINGS = {
 
 
 @hydra.main(config_path="config", config_name="lerobot", version_base=None)
+@exits_on_bad_settings
 def main(cfg: DictConfig) -> None:
     check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "lerobot")
     if cfg.direction == "export":

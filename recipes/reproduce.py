@@ -59,7 +59,14 @@ from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.evaluation import EVAL_SEED_OFFSET, EvaluationReport, evaluate, mean_gap_interval
 from kstar_rl.modules.policies import POLICIES
-from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, Setting, check_settings
+from kstar_rl.recipe_settings import (
+    COUNT,
+    FLAG,
+    IMPORTS,
+    Setting,
+    check_settings,
+    exits_on_bad_settings,
+)
 from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
 from kstar_rl.training.settings import preset_config
 
@@ -680,6 +687,7 @@ def plots(results: list[dict], summary: dict, out: Path) -> list[Path]:
 
 
 @hydra.main(config_path="config", config_name="reproduce", version_base=None)
+@exits_on_bad_settings
 def main(cfg: DictConfig) -> None:
     check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "reproduce")
     cells(cfg)  # unknown suites and variants, before anything is collected

@@ -27,7 +27,13 @@ from omegaconf import DictConfig, OmegaConf
 
 from kstar_rl.devices import resolve_device
 from kstar_rl.distributed import init_distributed, shutdown_distributed
-from kstar_rl.recipe_settings import IMPORTS, Setting, check_settings
+from kstar_rl.recipe_settings import (
+    IMPORTS,
+    Setting,
+    SettingsError,
+    check_settings,
+    exits_on_bad_settings,
+)
 from kstar_rl.training import TrainSettings, train
 
 # the rest is checked by TrainSettings, before anything is trained or written
@@ -35,13 +41,17 @@ SETTINGS = {"imports": IMPORTS, "store": Setting(str, exists=True)}
 
 
 @hydra.main(config_path="config", config_name="train", version_base=None)
+@exits_on_bad_settings
 def main(cfg: DictConfig) -> None:
     values = OmegaConf.to_container(cfg, resolve=True)
     imports = values.pop("imports", [])
     stores = values["store"] if isinstance(values["store"], list) else [values["store"]]
     for store in stores:
         check_settings({"imports": imports, "store": store}, SETTINGS, "train")
-    settings = TrainSettings(**values)
+    try:
+        settings = TrainSettings(**values)
+    except (TypeError, ValueError) as error:  # the dataclass's own checks, refused alike
+        raise SettingsError(f"train: bad settings\n  {error}") from error
     context = init_distributed(resolve_device(settings.device))
     try:
         result = train(settings)

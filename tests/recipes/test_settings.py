@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -60,6 +61,20 @@ def test_recipes_refuse_bad_settings_before_writing_data(tmp_path, recipe, overr
     command += [f"out={data}"] if recipe == "collect_demos.py" else [f"data_dir={data}"]
     command += [] if recipe == "collect_demos.py" else [f"out_dir={tmp_path / 'out'}"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=300)
-    assert result.returncode != 0
+    assert result.returncode == 2  # the message alone, as argparse refuses its arguments
     assert "bad settings" in result.stderr and all(n in result.stderr for n in named)
+    assert "Traceback" not in result.stderr and "HYDRA_FULL_ERROR" not in result.stderr
     assert not list(data.glob("*.zarr"))  # nothing collected
+
+
+def test_a_training_setting_out_of_range_is_its_message_alone_unless_hydra_full_error(tmp_path):
+    store = tmp_path / "store.zarr"
+    store.mkdir()  # exists: the setting under test is refused first, before the store is read
+    command = [sys.executable, str(ROOT / "recipes" / "train.py"), f"store={store}", "steps=0",
+               f"out_dir={tmp_path / 'out'}"]  # fmt: skip
+    plain = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert plain.returncode == 2 and "Traceback" not in plain.stderr
+    assert "train: bad settings" in plain.stderr and "steps must be an integer >= 1" in plain.stderr
+    env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
+    full = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
+    assert full.returncode != 0 and "Traceback" in full.stderr and "SettingsError" in full.stderr
