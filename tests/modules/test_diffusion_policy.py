@@ -14,7 +14,7 @@ from kstar_rl.checkpoints import config_from_dict, config_to_dict
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate
-from kstar_rl.modules import KStarActor
+from kstar_rl.modules import KStarActor, KStarConfig
 from kstar_rl.modules.baselines import (
     DiffusionPolicy,
     DiffusionPolicyConfig,
@@ -95,6 +95,8 @@ def test_dp_reads_no_joint_angle_and_its_chunk_is_padded_to_the_horizon():
     assert config.observation.low_dim_keys == ("gripper", "tcp_pose", "object_state")
     assert config.history == 1 and config.timesteps == 2  # Diffusion Policy's n_obs_steps
     assert DiffusionPolicyConfig.paper().down_dims == (256, 512, 1024)
+    # the paper's six views, as KStar's paper preset reads them
+    assert DiffusionPolicyConfig.paper().observation.cameras == KStarConfig.paper().vision.cameras
     assert (
         DiffusionPolicyConfig.paper().sampler,
         DiffusionPolicyConfig.paper().inference_steps,

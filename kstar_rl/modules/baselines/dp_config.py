@@ -20,12 +20,14 @@ from dataclasses import dataclass, field
 
 from kstar_rl.envs.cameras import zoom_pairs
 from kstar_rl.keys import GRIPPER, OBJECT_STATE, TCP_POSE
-from kstar_rl.modules.config import OBSERVATION_MODES, PREDICTION_TYPES, check_policy_config
+from kstar_rl.modules.config import (
+    OBSERVATION_MODES,
+    PAPER_CAMERAS,
+    PREDICTION_TYPES,
+    check_policy_config,
+)
 from kstar_rl.modules.diffusion import SCHEDULERS
 from kstar_rl.observation import PolicyObservation
-
-PAPER_CAMERAS = ("front", "overhead", "wrist_left", "wrist_right", "over_shoulder_left",
-                 "over_shoulder_right")  # fmt: skip
 
 
 @dataclass(frozen=True)
