@@ -89,11 +89,13 @@ def load_checkpoint(path: str | Path) -> dict:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as error:
+        if "weights_only" not in str(error) and "Unsupported global" not in str(error):
+            raise ValueError(f"{path}: not a readable checkpoint ({error})") from error
         raise ValueError(
             f"{path}: refused: it holds Python objects other than tensors, numbers, strings "
             "and plain containers, and loading those would run code stored in the file. A "
             "kstar_rl checkpoint holds none; load only files you trust, and only with torch "
-            "itself"
+            f"itself ({str(error).splitlines()[0]})"
         ) from error
     if state.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(

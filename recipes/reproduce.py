@@ -253,6 +253,8 @@ TRAINING_KEYS = {
 def check_trained_alike(cfg: DictConfig, result: dict, result_file: Path) -> None:
     """Refuse to reuse a finished cell that this run would have trained differently."""
     for key, default in TRAINING_KEYS.items():
+        if key == "joint_target" and result.get("uses_kinematics") is False:
+            continue  # a policy without the kinematic module reads no joint target
         recorded = result.get(key, default)
         wanted = plain(cfg.get(key, default))
         if recorded is not None and recorded != wanted:
@@ -332,6 +334,7 @@ def trained_result(
         "seed": seed,
         "demos": demos,
         **{key: plain(cfg.get(key, default)) for key, default in TRAINING_KEYS.items()},
+        "uses_kinematics": bool(settings.model_config("panda", 1).use_kinematics),
         "evaluations": trained["evaluations"],
     }
     (folder / "result.json").write_text(json.dumps(result, indent=1))
@@ -614,6 +617,7 @@ def gap_lines(results: list[dict], tasks: list[str], suite: str = "main") -> lis
     lines = []
     seeds = Counter((r["variant"], r["task"]) for r in results if r["suite"] == suite)
     for first, second, label in GAPS.get(suite, []):
+        before = len(lines)
         for where, outcomes_of in (
             ("", lambda r: r.get("outcomes")),
             (" on the kept-back seeds", lambda r: (r.get("keptback") or {}).get("outcomes")),
@@ -632,8 +636,9 @@ def gap_lines(results: list[dict], tasks: list[str], suite: str = "main") -> lis
                 f"{100 * low:+.1f} to {100 * high:+.1f}; bootstrap over training seeds, then "
                 "episodes)."
             )
+        stated = len(lines) > before  # this gap has a line: say when one seed is all it has
         single = [t for t in tasks if min(seeds[(first, t)], seeds[(second, t)]) == 1]
-        if lines and single:
+        if stated and single:
             lines.append(
                 f"One training seed of {first} or {second} on {', '.join(single)}: there the "
                 "interval carries the evaluation's noise only, not the spread between runs."

@@ -169,6 +169,12 @@ def collect(
             f"{store!r} was recorded with camera zoom {dict(recorded) or 'none'}, this "
             f"collection asks for {dict(config.zoom) or 'none'}"
         )
+    recorded_options = dict(storage.attributes.get("task_options", {}))
+    if recorded_options != dict(config.task_options):
+        raise ValueError(
+            f"{store!r} was recorded with task options {recorded_options or 'none'}, this "
+            f"collection asks for {dict(config.task_options) or 'none'}"
+        )
     history = dict(storage.attributes.get("collection", {}))
     known_failures = {int(s): r for s, r in history.get("failed_seeds", {}).items()}
     done = set(storage.episode_seeds.tolist()) | set(known_failures)

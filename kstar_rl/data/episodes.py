@@ -36,6 +36,11 @@ def episode_frames(episode: Episode) -> dict[str, np.ndarray]:
     segment = np.searchsorted(ends, np.arange(n_frames), side="right")
     step = np.minimum(segment, episode.keyframe_steps - 1)
     frames[ACTION] = episode.actions[step]
-    if goals is not None and len(goals) == episode.keyframe_steps:
+    if goals is not None:  # absent: an env that reports no IK solutions
+        if len(goals) != episode.keyframe_steps:
+            raise ValueError(
+                f"episode {episode.seed} has {len(goals)} IK solutions for "
+                f"{episode.keyframe_steps} keyframes"
+            )
         frames[JOINT_COMMAND] = goals[step].astype(np.float32)
     return frames

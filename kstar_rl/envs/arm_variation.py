@@ -35,8 +35,9 @@ class ArmVariation:
     def __post_init__(self):
         for name in OPTIONS:
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not value >= 0:
-                raise ValueError(f"{name} must be a number of radians >= 0, got {value!r}")
+            bad = isinstance(value, bool) or not isinstance(value, int | float)
+            if bad or not 0 <= value < float("inf"):
+                raise ValueError(f"{name} must be a finite number of radians >= 0, got {value!r}")
 
     @property
     def active(self) -> bool:

@@ -205,6 +205,7 @@ class KeyframeEnv(gym.Env):
             raise RuntimeError("nothing recorded: create the env with record=True and reset it")
         out = {k: np.stack([f[k] for f in self.trajectory]) for k in self.trajectory[0]}
         out[KEYFRAME_ENDS] = np.array(self.keyframe_ends, dtype=np.int64)
-        n = self.robot.n_joints
-        out[JOINT_GOALS] = np.array(self.joint_goals, dtype=np.float64).reshape(-1, n)
+        if all(goal is not None for goal in self.joint_goals):  # an env may report none
+            n = self.robot.n_joints
+            out[JOINT_GOALS] = np.array(self.joint_goals, dtype=np.float64).reshape(-1, n)
         return out

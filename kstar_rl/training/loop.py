@@ -57,7 +57,8 @@ from kstar_rl.transforms import InstructionFeatures
 
 # logged every log_every steps; the first two are the loss terms, whose sum is trained
 LOGGED = ("loss_diffusion", "loss_kinematic", "diffusion_mse", "joint_mse")
-COMPILED_BLOCKS = ("state_encoder", "vision", "fusion", "graph_encoder", "denoiser")
+# KStar's blocks, then Diffusion Policy's (its U-Net and each camera's encoder)
+COMPILED_BLOCKS = ("state_encoder", "vision", "fusion", "graph_encoder", "denoiser", "unet")
 
 
 @dataclass
@@ -140,6 +141,8 @@ def build_run(settings: TrainSettings) -> Run:
             block = getattr(model, name, None)
             if block is not None:
                 block.compile()
+        for encoder in getattr(model, "rgb_encoders", {}).values():
+            encoder.compile()
     loss_fn = loss_for(model)
     trainer = loss_fn
     if context.enabled:
@@ -168,7 +171,9 @@ def build_run(settings: TrainSettings) -> Run:
                 transforms=transforms,
                 shard=(context.rank, context.world_size) if split == "train" else (0, 1),
                 action_source=settings.action_source,
-                joint_target=settings.joint_target,
+                # a policy without the kinematic module reads no joint target: the measured
+                # joints then serve, so that stores without joint_command train it too
+                joint_target=settings.joint_target if config.use_kinematics else "measured",
                 anchor_last=settings.anchor_last,
                 start_weight=settings.start_weight if split == "train" else 1.0,
                 held_out=episodes if split == "train" else (),
@@ -330,11 +335,12 @@ def evaluate_run(run: Run, logger: Logger | None = None) -> tuple[float, dict[st
     first ``eval_videos`` episodes' videos go to ``<out_dir>/eval/step<step>/``, and the
     videos to ``logger`` as ``eval/<task>``."""
     rates = {}
-    for task in run.tasks:
+    for task, storage in zip(run.tasks, run.stores, strict=True):
         report = evaluate(
             run.ema.module,
             task,
             run.settings.eval_episodes,
+            task_options=storage.attributes.get("task_options"),  # as the store was recorded
             video_episodes=run.settings.eval_videos,
             out_dir=run.out / "eval" / f"step{run.step}",
         )

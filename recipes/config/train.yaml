@@ -6,6 +6,7 @@
 #              AdamW lr 2e-4, weight decay 1e-6, cosine with 5k warmup
 # Every null below takes the preset's value.
 store: data/demos/lift_ball.zarr   # or a list of stores: multi-task training
+policy: kstar          # kstar (KStar Diffuser) or dp (Diffusion Policy, the baseline)
 preset: cpu
 out_dir: outputs/train/${now:%Y-%m-%d_%H-%M-%S}
 steps: null

@@ -56,7 +56,7 @@ def test_the_expert_still_solves_the_task_from_varied_postures(envs):
 
 
 def test_bad_variation_options_are_refused_by_name():
-    with pytest.raises(ValueError, match="start_posture must be a number of radians >= 0"):
+    with pytest.raises(ValueError, match="start_posture must be a finite number of radians >= 0"):
         BimanualEnv("lift_ball", task_options={"start_posture": -1})
     with pytest.raises(ValueError, match="no option 'start_postures'"):
         BimanualEnv("lift_ball", task_options={"start_postures": 0.3})

@@ -94,7 +94,7 @@ def test_dp_reads_no_joint_angle_and_its_chunk_is_padded_to_the_horizon():
     config = DiffusionPolicyConfig.cpu(**TINY_UNET)
     assert config.observation.low_dim_keys == ("gripper", "tcp_pose", "object_state")
     assert config.history == 1 and config.timesteps == 2  # Diffusion Policy's n_obs_steps
-    assert DiffusionPolicyConfig.paper().down_dims == (256, 512, 1024)
+    assert DiffusionPolicyConfig.paper().down_dims == (512, 1024, 2048)
     # the paper's six views, as KStar's paper preset reads them
     assert DiffusionPolicyConfig.paper().observation.cameras == KStarConfig.paper().vision.cameras
     assert (

@@ -3,7 +3,7 @@
 Defaults are Diffusion Policy's CNN image policy (real-stanford/diffusion_policy,
 ``train_diffusion_unet_hybrid_workspace.yaml``, and LeRobot's ``DiffusionConfig``): observation
 horizon 2, a ResNet-18 per camera with GroupNorm and a 32-keypoint spatial softmax on 90% random
-crops, a ``ConditionalUnet1D`` (down dims 256/512/1024, kernel 5, 8 groups, FiLM scale and
+crops, a ``ConditionalUnet1D`` (down dims 512/1024/2048, kernel 5, 8 groups, FiLM scale and
 bias from the observation), DDPM with 100 training steps on the squared-cosine schedule, noise
 prediction, 100 inference steps. What it predicts is the library's end-effector keyframe chunk
 (``chunk`` keyframes, padded to the U-Net's horizon), the paper's DP-EE. Presets mirror
@@ -74,7 +74,7 @@ class DiffusionPolicyConfig:
     object_poses: bool = False  # privileged object poses (low-dim mode)
     normalize_min_span: float = 0.05  # as KStar's normaliser (MinMaxNormalize)
     vision: DPVisionConfig = field(default_factory=DPVisionConfig)
-    down_dims: tuple[int, ...] = (256, 512, 1024)
+    down_dims: tuple[int, ...] = (512, 1024, 2048)  # the image workspace's (low-dim: 256/512/1024)
     kernel_size: int = 5
     n_groups: int = 8
     step_embedding: int = 128  # diffusion_step_embed_dim

@@ -68,7 +68,8 @@ def crop_side(config: DPVisionConfig) -> int:
 
 
 class RgbEncoder(nn.Module):
-    """``[N, H, W, 3]`` uint8 (or [0, 1] float) views of one camera -> ``[N, feature_dim]``.
+    """``[N, H, W, 3]`` uint8 (or [0, 1] float) views of one camera, scaled to [-1, 1] ->
+    ``[N, feature_dim]``.
     Training: a random ``crop_ratio`` crop per image; evaluation: the centre crop."""
 
     def __init__(self, config: DPVisionConfig):
@@ -101,5 +102,6 @@ class RgbEncoder(nn.Module):
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         x = images.permute(0, 3, 1, 2)
         x = x.float() / 255.0 if not x.is_floating_point() else x.float()
+        x = 2 * x - 1  # Diffusion Policy's image range normaliser: [0, 1] -> [-1, 1]
         maps = self.keypoints(self.trunk(self.cropped(x)))
         return self.out(self.spatial_softmax(maps).flatten(1))
