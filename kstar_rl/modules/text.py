@@ -8,8 +8,25 @@ tiny randomly initialised CLIP saved to a directory, through the same loading co
 
 from __future__ import annotations
 
+import os
+import socket
+
 import torch
 from torch import nn
+
+HUB_HOST, HUB_PORT, HUB_TIMEOUT = "huggingface.co", 443, 3.0  # s: one connection attempt
+
+
+def hub_reachable() -> bool:
+    """Whether the Hugging Face hub answers a TCP connection within ``HUB_TIMEOUT`` (never with
+    ``HF_HUB_OFFLINE=1``)."""
+    if os.environ.get("HF_HUB_OFFLINE", "0") not in ("", "0"):
+        return False
+    try:
+        with socket.create_connection((HUB_HOST, HUB_PORT), timeout=HUB_TIMEOUT):
+            return True
+    except OSError:
+        return False
 
 
 class TextEncoder(nn.Module):
@@ -24,9 +41,19 @@ class TextEncoder(nn.Module):
     def load(cls, name_or_path: str) -> TextEncoder:
         from transformers import CLIPTextModel, CLIPTokenizer
 
+        def read(local_only: bool):
+            return (
+                CLIPTokenizer.from_pretrained(name_or_path, local_files_only=local_only),
+                CLIPTextModel.from_pretrained(name_or_path, local_files_only=local_only),
+            )
+
         try:
-            tokenizer = CLIPTokenizer.from_pretrained(name_or_path)
-            model = CLIPTextModel.from_pretrained(name_or_path)
+            try:  # a local folder or the hub cache first: no network
+                tokenizer, model = read(local_only=True)
+            except OSError:
+                if not hub_reachable():  # offline: fail now, not after minutes of retries
+                    raise
+                tokenizer, model = read(local_only=False)
         except OSError as error:
             raise FileNotFoundError(
                 f"no CLIP text model at {name_or_path!r} (a local directory or a cached hub "

@@ -48,3 +48,18 @@ def test_missing_model_and_missing_instruction_are_clear(tiny_clip, tmp_path):
         KStarDiffuserLoss(model)(policy_batch())
     with pytest.raises(ValueError, match="text_dim is 512"):
         KStarDiffuser(KStarConfig.cpu(use_language=True, text_model=tiny_clip))
+
+
+def test_a_hub_name_offline_fails_fast_without_retrying_the_network(monkeypatch):
+    import time
+
+    from kstar_rl.modules import text
+
+    monkeypatch.setattr(text, "hub_reachable", lambda: False)  # as on a machine offline
+    start = time.perf_counter()
+    with pytest.raises(FileNotFoundError, match="no CLIP text model at 'nobody/no-such-model'"):
+        TextEncoder.load("nobody/no-such-model")
+    assert time.perf_counter() - start < 30  # the cache looked up, the network never tried
+    monkeypatch.undo()
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    assert not text.hub_reachable()  # the hub's own offline switch is honoured
