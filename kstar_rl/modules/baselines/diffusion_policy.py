@@ -203,12 +203,6 @@ class DiffusionPolicy(nn.Module):
         )
         return self.codec.decode(chunk[:, : c.chunk]), None
 
-    def save_pretrained(self, directory, push_to_hub: str | None = None):
-        """This policy as a shareable folder (`kstar_rl.pretrained`)."""
-        from kstar_rl.pretrained import save_pretrained  # built on this module
-
-        return save_pretrained(self, directory, push_to_hub)
-
 
 class DiffusionPolicyLoss(LossModule):
     """Diffusion Policy's loss: the MSE of the predicted noise on the (padded) keyframe chunk.
