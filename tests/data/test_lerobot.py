@@ -51,13 +51,28 @@ def test_a_store_exported_and_imported_back_is_the_same_store(source, tmp_path):
     assert folder.info["codebase_version"] == "v3.0" and folder.fps == 50
     assert folder.tasks == {0: "Lift the ball."}
     assert sorted(folder.video_keys) == ["observation.images.front", "observation.images.overhead"]
-    assert folder.shape("observation.tcp_pose") == (2, 7)
+    # one-dimensional features with named elements; the frame shape kept for the importer
+    assert folder.shape("observation.tcp_pose") == (14,)
+    assert folder.features["observation.tcp_pose"]["names"][:4] == [
+        "left.x",
+        "left.y",
+        "left.z",
+        "left.qw",
+    ]
+    assert folder.own["shapes"]["observation.tcp_pose"] == [2, 7]
+    assert isinstance(folder.info["fps"], int) and "kstar_rl" not in folder.info
+    front = folder.features["observation.images.front"]["info"]
+    assert front["video.codec"] == "h264" and front["is_depth_map"] is False
     assert [e.length for e in folder.episodes] == np.diff(
         [0, *ZarrStorage(source).episode_ends]
     ).tolist()
     assert (root / "data/chunk-000/file-001.parquet").is_file()  # one episode per file
     stats = json.loads((root / "meta/stats.json").read_text())
     assert np.array(stats["observation.images.front"]["mean"]).shape == (3, 1, 1)
+    assert np.array(stats["observation.tcp_pose"]["q99"]).shape == (14,)
+    assert np.array(stats["timestamp"]["q50"]).shape == (1,)
+    row = folder.episodes[0].row
+    assert row["meta/episodes/chunk_index"] == 0 and np.shape(row["stats/action/q10"]) == (16,)
     with pytest.raises(FileExistsError, match="overwrite"):
         export_lerobot(source, root)
 
@@ -245,3 +260,24 @@ def test_the_recipe_imports_an_exported_dataset(source, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert "2 episodes imported, 0 failed" in done.stdout
     np.testing.assert_array_equal(ZarrStorage(back).keyframes(), ZarrStorage(source).keyframes())
+
+
+def test_pooled_statistics_are_the_statistics_of_all_frames():
+    """The dataset's statistics pooled from the episodes' (as LeRobot's writer pools them when
+    it appends) equal those of the frames taken together; quantiles are count-weighted."""
+    from kstar_rl.data.lerobot.stats import episode_statistics, pooled_statistics
+
+    rng = np.random.default_rng(0)
+    episodes = [rng.normal(i, 1 + i, size=(n, 5)) for i, n in enumerate((30, 70, 11))]
+    pooled = pooled_statistics([episode_statistics(e) for e in episodes])
+    everything = np.concatenate(episodes)
+    direct = episode_statistics(everything)
+    for name in ("min", "max", "mean", "std", "count"):
+        np.testing.assert_allclose(pooled[name], direct[name], rtol=1e-12, err_msg=name)
+    weights = np.array([30, 70, 11]) / 111
+    q50 = sum(w * np.quantile(e, 0.5, axis=0) for w, e in zip(weights, episodes, strict=True))
+    np.testing.assert_allclose(pooled["q50"], q50)
+    frames = rng.integers(0, 256, size=(4, 8, 8, 3), dtype=np.uint8)
+    image = episode_statistics(frames, image=True)
+    assert image["mean"].shape == (3, 1, 1) and image["count"].tolist() == [4]
+    np.testing.assert_allclose(image["max"].ravel(), frames.reshape(-1, 3).max(0) / 255)

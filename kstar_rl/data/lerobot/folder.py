@@ -29,6 +29,7 @@ import numpy as np
 from kstar_rl.data.lerobot.video import decode_frames
 
 INFO_PATH = "meta/info.json"
+OWN_PATH = "meta/kstar_rl.json"  # what `export_lerobot` keeps beside LeRobot's metadata
 FRAME_COLUMNS = ("timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
@@ -101,6 +102,7 @@ class LeRobotFolder:
             )
         self.fps = float(self.info["fps"])
         self.features: dict[str, dict] = self.info["features"]
+        self.own = self._load_own()
         self.tasks = self._load_tasks()
         self.episodes = self._load_episodes()
         self._cache: dict[str, tuple[Path, Any]] = {}
@@ -123,6 +125,14 @@ class LeRobotFolder:
         if key not in self.features:
             raise KeyError(f"{self.root} has no feature {key!r} (have {sorted(self.features)})")
         return tuple(int(s) for s in self.features[key].get("shape", (1,)))
+
+    def _load_own(self) -> dict | None:
+        """``meta/kstar_rl.json`` of an export (or, from exports before it, ``info["kstar_rl"]``);
+        None for a dataset this library did not write."""
+        own_file = self.root / OWN_PATH
+        if own_file.is_file():
+            return json.loads(own_file.read_text())
+        return self.info.get("kstar_rl")
 
     def _load_tasks(self) -> dict[int, str]:
         meta = self.root / "meta"

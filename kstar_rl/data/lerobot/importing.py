@@ -25,7 +25,6 @@ import torch
 
 from kstar_rl.data.keyframes import KeyframeRule, discover_keyframes
 from kstar_rl.data.layout import StoreError
-from kstar_rl.data.lerobot.export import KEYFRAMES_COLUMN, SEED_COLUMN
 from kstar_rl.data.lerobot.folder import EpisodeInfo, LeRobotFolder, LeRobotFormatError
 from kstar_rl.data.lerobot.mapping import LeRobotMapping
 from kstar_rl.data.lerobot.names import is_video, store_paths
@@ -44,6 +43,7 @@ from kstar_rl.keys import (
 )
 from kstar_rl.robots import Kinematics, make_robot
 
+LEGACY_SEED, LEGACY_KEYFRAMES_COLUMN = "kstar_rl/episode_seed", "kstar_rl/keyframes"
 MANAGED = ("format_version", "keys", "keyframe_rule", "chunks_complete", "statistics")
 
 
@@ -72,7 +72,7 @@ def import_lerobot(
         progress: ``progress(done, total)`` after every episode.
     """
     folder = LeRobotFolder(root)
-    own = folder.info.get("kstar_rl")
+    own = folder.own
     if own is None and mapping is None:
         raise ValueError(
             f"{os.fspath(root)!r} was not written by export_lerobot: pass a LeRobotMapping "
@@ -82,7 +82,7 @@ def import_lerobot(
     if own is not None and mapping is None:
         attributes = {k: v for k, v in own["attributes"].items() if k not in MANAGED}
         rule = KeyframeRule(**own["attributes"].get("keyframe_rule", {}))
-        convert = _exported(folder, store_paths(own["names"]))
+        convert = _exported(folder, own, rule)
     else:
         attributes = _foreign_attributes(folder, mapping, root)
         rule = keyframe_rule or KeyframeRule()
@@ -118,9 +118,14 @@ def _foreign_attributes(folder: LeRobotFolder, mapping: LeRobotMapping, root) ->
     }
 
 
-def _exported(folder: LeRobotFolder, paths: dict[str, str]):
-    """Episodes of a folder `export_lerobot` wrote -> (frames, keyframes, seed)."""
+def _exported(folder: LeRobotFolder, own: dict, rule: KeyframeRule):
+    """Episodes of a folder `export_lerobot` wrote -> (frames, keyframes, seed). Episodes that
+    LeRobot's writer appended later have no recorded seed (-1) and get their keyframes by the
+    store's rule, as a recorded episode does."""
+    paths = store_paths(own["names"])
+    shapes = own.get("shapes", {})
     numeric = [name for name, path in paths.items() if not is_video(path)]
+    recorded = own.get("episodes")
 
     def convert(episode: EpisodeInfo):
         frames = dict(folder.frames(episode, numeric))
@@ -130,9 +135,19 @@ def _exported(folder: LeRobotFolder, paths: dict[str, str]):
         out = {}
         for name, values in frames.items():
             dtype = folder.features[name]["dtype"]
-            out[paths[name]] = values if dtype == "video" else values.astype(dtype, copy=False)
-        keyframes = np.asarray(episode.row[KEYFRAMES_COLUMN], dtype=np.int64)
-        return out, keyframes, int(episode.row.get(SEED_COLUMN, -1))
+            if dtype != "video":
+                values = values.astype(dtype, copy=False)
+                if name in shapes:
+                    values = values.reshape(len(values), *shapes[name])
+            out[paths[name]] = values
+        if recorded is None:  # exports before meta/kstar_rl.json kept these as columns
+            keyframes = episode.row[LEGACY_KEYFRAMES_COLUMN]
+            return out, np.asarray(keyframes, dtype=np.int64), int(episode.row[LEGACY_SEED])
+        if episode.index < len(recorded):
+            keyframes = np.asarray(recorded[episode.index]["keyframes"], dtype=np.int64)
+            return out, keyframes, int(recorded[episode.index]["seed"])
+        keyframes = discover_keyframes(out[JOINT_VEL], out[JOINT_POS], out[GRIPPER_COMMAND], rule)
+        return out, keyframes, -1
 
     return convert
 

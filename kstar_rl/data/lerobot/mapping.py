@@ -6,16 +6,21 @@ velocities (finite differences at the dataset's fps unless a column has them), T
 library robot's forward kinematics), keyframes (the store's keyframe rule) and the keyframe
 action. ``ColumnSlice`` picks values out of one column (LeRobot packs both arms, grippers
 included, into ``observation.state``).
+
+A mapping is also a YAML file of the same fields (`LeRobotMapping.from_file`); the shipped
+presets are in ``mappings/`` beside this file (``aloha``).
 """
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 import numpy as np
 
-from kstar_rl.keys import ACTION
+PRESETS = Path(__file__).with_name("mappings")
 
 
 @dataclass(frozen=True)
@@ -81,18 +86,72 @@ class LeRobotMapping:
         return np.clip((raw - closed) / (opened - closed), 0.0, 1.0)
 
     @classmethod
+    def from_dict(cls, values: Mapping) -> LeRobotMapping:
+        """A mapping from plain values (a YAML file's): column slices as ``{column, indices}``."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown mapping fields {unknown}; a mapping has {sorted(known)}")
+        missing = sorted({"robot", "joint_pos", "gripper"} - set(values))
+        if missing:
+            raise ValueError(f"a mapping needs {missing}")
+        out = dict(values)
+        for name in ("joint_pos", "gripper", "gripper_command", "joint_vel"):
+            if out.get(name) is not None:
+                out[name] = _column_slice(name, out[name])
+        if "gripper_range" in out:
+            out["gripper_range"] = tuple(float(v) for v in out["gripper_range"])
+        out["images"] = dict(out.get("images") or {})
+        return cls(**out)
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike) -> LeRobotMapping:
+        """A mapping from a YAML file, or a shipped preset by name (``"aloha"``)."""
+        import yaml
+
+        file = Path(path)
+        if not file.suffix and (PRESETS / f"{path}.yaml").is_file():
+            file = PRESETS / f"{path}.yaml"
+        if not file.is_file():
+            presets = sorted(p.stem for p in PRESETS.glob("*.yaml"))
+            raise FileNotFoundError(
+                f"no mapping file {os.fspath(path)!r} (a YAML file, or a preset: {presets})"
+            )
+        values = yaml.safe_load(file.read_text())
+        if not isinstance(values, Mapping):
+            raise ValueError(f"{file}: a mapping file holds the mapping's fields, got {values!r}")
+        try:
+            return cls.from_dict(values)
+        except (TypeError, ValueError) as error:
+            raise ValueError(f"{file}: {error}") from error
+
+    def with_cameras(self, cameras: tuple[str, ...]) -> LeRobotMapping:
+        """The same mapping reading ``observation.images.<name>`` for each of ``cameras``."""
+        from dataclasses import replace
+
+        return replace(self, images={name: f"observation.images.{name}" for name in cameras})
+
+    @classmethod
     def aloha(
         cls, cameras: tuple[str, ...] = ("top",), image_size: int | None = None, task: str = "aloha"
     ):
-        """LeRobot's ALOHA datasets (``lerobot/aloha_sim_*``, gym-aloha's layout):
-        ``observation.state`` and ``action`` hold, per arm, six joints then a gripper
-        normalised to 0 (closed) ... 1 (open); cameras are ``observation.images.<name>``."""
-        return cls(
-            robot="aloha",
-            joint_pos=ColumnSlice("observation.state", (*range(0, 6), *range(7, 13))),
-            gripper=ColumnSlice("observation.state", (6, 13)),
-            gripper_command=ColumnSlice(ACTION, (6, 13)),  # LeRobot's column name is ours
-            images={name: f"observation.images.{name}" for name in cameras},
-            image_size=image_size,
-            task=task,
-        )
+        """LeRobot's ALOHA datasets (``lerobot/aloha_sim_*``, gym-aloha's layout), the shipped
+        preset ``mappings/aloha.yaml``."""
+        from dataclasses import replace
+
+        preset = cls.from_file("aloha").with_cameras(cameras)
+        return replace(preset, image_size=image_size, task=task)
+
+
+def _column_slice(name: str, value) -> ColumnSlice:
+    if isinstance(value, str):
+        return ColumnSlice(value)
+    if not isinstance(value, Mapping) or "column" not in value:
+        raise ValueError(f"{name} must be a column name or {{column, indices}}, got {value!r}")
+    extra = sorted(set(value) - {"column", "indices"})
+    if extra:
+        raise ValueError(f"{name}: unknown keys {extra} (a column slice has column, indices)")
+    indices = value.get("indices")
+    return ColumnSlice(
+        str(value["column"]), None if indices is None else tuple(int(i) for i in indices)
+    )

@@ -70,6 +70,14 @@ class VideoEncoder:
         self.close()
 
 
+def codec_name(path: str | os.PathLike) -> str:
+    """The codec of a video file's stream as LeRobot records it (``h264``, ``av1``), which is
+    not the encoder's name (``libx264``, ``libsvtav1``)."""
+    av = require_av()
+    with av.open(os.fspath(path)) as container:
+        return container.streams.video[0].codec.canonical_name
+
+
 def decode_frames(path: str | os.PathLike) -> np.ndarray:
     """Every frame of a video file as ``[N, H, W, 3]`` uint8 RGB, in presentation order."""
     av = require_av()
