@@ -126,6 +126,7 @@ def test_the_docs_code_blocks_run(project, tmp_path):
     assert not failures, "\n\n".join(f"{name}\n{trace}" for name, trace in failures.items())
     assert (project / "policies" / "lift_ball" / "model.safetensors").is_file()
     assert (project / "data" / "lerobot" / "lift_ball" / "meta" / "info.json").is_file()
+    assert (project / "data" / "demos" / "lift_ball_foreign.zarr").is_dir()  # a mapping file
 
 
 @pytest.mark.slow

@@ -76,6 +76,7 @@ def test_lerobot_reads_an_export_as_the_store_holds_it(
         "observation.images.overhead",
     ]
     assert summary["dtypes"]["observation.tcp_pose"] == "torch.float32"
+    print(summary["dtypes"])
     names = folder.own["names"]
     for index in read["picks"]:
         for path, name in names.items():
@@ -84,6 +85,7 @@ def test_lerobot_reads_an_export_as_the_store_holds_it(
             if path.startswith("rgb/"):  # LeRobot: [3, H, W] float in [0, 1]
                 assert got.shape == (3, *want.shape[:2]), name
                 error = np.abs(got.transpose(1, 2, 0) - want / 255.0).mean()
+                print(f"{backend} {name} frame {index}: {255 * error:.1f} grey levels")
                 assert error < PIXEL_ERROR, (name, index, error)
             else:
                 np.testing.assert_allclose(
@@ -183,6 +185,7 @@ def test_a_dataset_lerobot_writes_imports_through_a_mapping_file(
         )
         np.testing.assert_array_equal(back.keyframes(e) - back.episode_bounds(e)[0], want)
     error = np.abs(got["rgb/front"].astype(np.int16) - store["rgb/front"]).mean()
+    print(f"LeRobot's AV1 at 64 px, imported at 16 px: {error:.1f} grey levels")
     assert error < 12
 
 
