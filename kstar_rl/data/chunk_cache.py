@@ -101,7 +101,7 @@ class ChunkedReader:
             if stop <= start:
                 return self._empty(array)
             first = start // step
-            rows = np.concatenate([decoder.chunk(c) for c in range(first, (stop - 1) // step + 1)])
+            rows = np.concatenate(decoder.chunks(first, (stop - 1) // step))
             return rows[start - first * step : stop - first * step]
 
         return self._decoded(name, array, np.arange(start, stop), read)

@@ -76,8 +76,9 @@ def missing_chunks(array: zarr.Array, rows: int) -> list[tuple[int, int]]:
 
     Zarr reads an absent chunk as its fill value, so a deleted chunk file would pass for data;
     only stores written with every chunk stored (``chunks_complete``) can be checked this way.
+    A sharded array is checked file by file: its shards.
     """
-    step = array.chunks[0]
+    step = rows_per_file(array)
     expected = -(-rows // step)
     if expected == 0:
         return []
@@ -96,6 +97,11 @@ def missing_chunks(array: zarr.Array, rows: int) -> list[tuple[int, int]]:
     return [(c * step, min((c + 1) * step, rows)) for c in gaps]
 
 
+def rows_per_file(array: zarr.Array) -> int:
+    """Rows of ``array`` per stored file: a shard's, or a chunk's where it is not sharded."""
+    return int(array.shards[0] if array.shards else array.chunks[0])
+
+
 async def _listed(store, prefix: str) -> list[str]:
     return [key async for key in store.list_prefix(prefix)]
 
@@ -111,7 +117,7 @@ def chunk_gaps(
     """
     problems = []
     for path, array in arrays.items():
-        if array.chunks[0] == 1 and not single_frame:
+        if rows_per_file(array) == 1 and not single_frame:
             continue
         gaps = missing_chunks(array, rows)
         if gaps:

@@ -42,7 +42,13 @@ from torchrl.data.replay_buffers.storages import Storage
 
 from kstar_rl.data import layout
 from kstar_rl.data.chunk_cache import ChunkedReader
-from kstar_rl.data.encoding import CHUNK_KEY_ENCODING, chunk_rows, compressors
+from kstar_rl.data.encoding import (
+    CHUNK_KEY_ENCODING,
+    chunk_rows,
+    compressors,
+    shard_rows,
+    stored_dtype,
+)
 from kstar_rl.data.keyframes import KeyframeRule, discover_keyframes
 from kstar_rl.data.layout import StoreError
 from kstar_rl.data.statistics import array_statistics, as_tensors, is_statistic_key
@@ -494,6 +500,7 @@ class ZarrStorage(Storage):
         if not self._info["keys"]:
             self._register_keys(arrays)
         start = self._length
+        arrays = {path: self._as_stored(path, value) for path, value in arrays.items()}
         for path, value in arrays.items():
             self._arrays[path].append(value, axis=0)
         n_keyframes = len(self._keyframes) + len(keyframes)
@@ -508,7 +515,7 @@ class ZarrStorage(Storage):
         self._keyframe_ends = np.append(self._keyframe_ends, n_keyframes)
         self._length = start + length
         if self._cached is not None:
-            added = _to_tensordict(arrays, (length,))
+            added = _to_tensordict({p: self._as_given(p, v) for p, v in arrays.items()}, (length,))
             self._cached = added if start == 0 else torch.cat([self._cached, added])
         self._bump_mutation_revision()
         return self.n_episodes - 1
@@ -521,17 +528,23 @@ class ZarrStorage(Storage):
         self._arrays = {}
         for path, value in arrays.items():
             frame_shape = tuple(value.shape[1:])
+            dtype = stored_dtype(path, value.dtype)
+            shard = shard_rows(path, dtype, frame_shape)
             created = self._data.create_array(
                 path,
                 shape=(0, *frame_shape),
-                chunks=(chunk_rows(path, value.dtype, frame_shape), *frame_shape),
-                dtype=value.dtype,
-                compressors=compressors(path, value.dtype, frame_shape),
+                chunks=(chunk_rows(path, dtype, frame_shape), *frame_shape),
+                shards=None if shard is None else (shard, *frame_shape),
+                dtype=dtype,
+                compressors=compressors(path, dtype, frame_shape),
                 chunk_key_encoding=CHUNK_KEY_ENCODING,
                 overwrite=True,  # a leftover whose parent group's metadata never landed
             )
             self._arrays[path] = _storing_every_chunk(created)
         keys = {p: {"dtype": str(v.dtype), "shape": list(v.shape[1:])} for p, v in arrays.items()}
+        for path, value in arrays.items():
+            if stored_dtype(path, value.dtype) != value.dtype:
+                keys[path]["stored_dtype"] = str(stored_dtype(path, value.dtype))
         self._set_info(keys=keys)
 
     def _check_episode(self, arrays: dict[str, np.ndarray]) -> None:
@@ -627,7 +640,8 @@ class ZarrStorage(Storage):
         values = {}
         for path in paths:
             array = self._arrays[path]
-            values[path] = np.take(self._reader.read(path, array, unique), inverse, axis=0)
+            read = self._as_given(path, self._reader.read(path, array, unique))
+            values[path] = np.take(read, inverse, axis=0)
         frames = _to_tensordict(values, (len(rows),)).reshape(shape)
         return self._with_episode(frames, torch.as_tensor(rows), shape)
 
@@ -666,11 +680,13 @@ class ZarrStorage(Storage):
         arrays = _as_arrays(data)
         arrays.pop(EPISODE, None)  # computed, not written
         self._check_episode(arrays)
+        arrays = {path: self._as_stored(path, value) for path, value in arrays.items()}
         for path, value in arrays.items():
-            self._arrays[path].set_orthogonal_selection((rows,), value)
+            _write_rows(self._arrays[path], rows, value)
         self._reader.clear()
         if self._cached is not None:
-            self._cached[torch.as_tensor(rows)] = _to_tensordict(arrays, (len(rows),))
+            given = {p: self._as_given(p, v) for p, v in arrays.items()}
+            self._cached[torch.as_tensor(rows)] = _to_tensordict(given, (len(rows),))
         self._bump_mutation_revision()
 
     def _rows(self, index, allow_past_end: bool = False) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -701,8 +717,22 @@ class ZarrStorage(Storage):
         return rows, shape
 
     def _read_all(self) -> TensorDict:
-        values = {p: self._reader.decode(p, a, 0, self._length) for p, a in self._arrays.items()}
+        values = {
+            p: self._as_given(p, self._reader.decode(p, a, 0, self._length))
+            for p, a in self._arrays.items()
+        }
         return _to_tensordict(values, (self._length,))
+
+    def _as_stored(self, path: str, values: np.ndarray) -> np.ndarray:
+        return np.asarray(values).astype(self._arrays[path].dtype, copy=False)
+
+    def _as_given(self, path: str, values: np.ndarray) -> np.ndarray:
+        """Stored values in the dtype they were appended in (depth maps are stored as
+        float16: kstar_rl/data/encoding.py)."""
+        spec = self._info.get("keys", {}).get(path)
+        if spec is None or "stored_dtype" not in spec:
+            return values
+        return values.astype(spec["dtype"])
 
     def contains(self, item) -> bool:
         if isinstance(item, int):
@@ -784,6 +814,19 @@ def _is_integer_tensor(index) -> bool:
         and not index.is_floating_point()
         and (index.dtype != torch.bool)
     )
+
+
+def _write_rows(array: zarr.Array, rows: np.ndarray, value: np.ndarray) -> None:
+    """``array[rows] = value`` by runs of consecutive rows (Zarr 3.1 cannot write a sharded
+    array by an integer selection); a row given twice keeps its last value, as NumPy does."""
+    value = np.broadcast_to(value, (len(rows), *array.shape[1:]))
+    last = {int(row): i for i, row in enumerate(rows.tolist())}
+    order = np.array(sorted(last), dtype=np.int64)
+    source = np.array([last[r] for r in order.tolist()], dtype=np.int64)
+    breaks = np.flatnonzero(np.diff(order) != 1) + 1
+    for run, taken in zip(np.split(order, breaks), np.split(source, breaks), strict=True):
+        if len(run):
+            array[int(run[0]) : int(run[-1]) + 1] = value[taken]
 
 
 def _storing_every_chunk(array: zarr.Array) -> zarr.Array:

@@ -13,11 +13,12 @@ from kstar_rl.data.encoding import compressors
 from kstar_rl.data.layout import StoreError
 
 
-def _array(root, name, data, rows_per_chunk):
+def _array(root, name, data, rows_per_chunk, rows_per_shard=None):
     array = root.create_array(
         name,
         shape=data.shape,
         chunks=(rows_per_chunk, *data.shape[1:]),
+        shards=None if rows_per_shard is None else (rows_per_shard, *data.shape[1:]),
         dtype=data.dtype,
         compressors=compressors(name, data.dtype, data.shape[1:]),
     )
@@ -30,12 +31,17 @@ def root(tmp_path):
     return zarr.open_group(str(tmp_path / "store.zarr"), mode="w")
 
 
-def test_decoded_rows_equal_zarr_for_frames_and_time_blocks(root):
+@pytest.mark.parametrize("sharded", [False, True])
+def test_decoded_rows_equal_zarr_for_frames_and_time_blocks(root, sharded):
     rng = np.random.default_rng(0)
-    frames = _array(root, "rgb", rng.integers(0, 255, (23, 6, 5, 3), dtype=np.uint8), 1)
-    depth = _array(root, "depth", rng.random((23, 6, 5)).astype(np.float32), 1)
-    joints = _array(root, "joints", rng.normal(size=(1000, 7)).astype(np.float32), 64)
+    shards = (8, 8, 128) if sharded else (None, None, None)  # the last shard cut short
+    frames = _array(root, "rgb", rng.integers(0, 255, (23, 6, 5, 3), dtype=np.uint8), 1, shards[0])
+    depth = _array(root, "depth", rng.random((23, 6, 5)).astype(np.float32), 1, shards[1])
+    joints = _array(root, "joints", rng.normal(size=(1000, 7)).astype(np.float32), 64, shards[2])
     for array in (frames, depth, joints):
+        assert type(SyncChunkDecoder.of(array)).__name__ == (
+            "ShardedChunkDecoder" if sharded else "SyncChunkDecoder"
+        )
         decoder = SyncChunkDecoder.of(array)
         assert decoder is not None
         last = (array.shape[0] - 1) // decoder.step
@@ -58,6 +64,40 @@ def test_the_decoder_follows_appends_and_reads_unwritten_chunks_as_the_fill_valu
     np.testing.assert_array_equal(decoder.chunk(3), array[6:7])
 
 
+def test_a_rewritten_shard_is_read_afresh_and_unwritten_chunks_are_the_fill_value(root):
+    """Appending into a shard rewrites its file: a decoder that read its index before reads
+    the new one (the file's identity changed), never the old offsets."""
+    array = root.create_array(
+        "x", shape=(3, 2), chunks=(1, 2), shards=(4, 2), dtype=np.float32, fill_value=7.0
+    )
+    array[:2] = 1.0  # row 2 never written: an empty entry in the shard's index
+    decoder = SyncChunkDecoder.of(array)
+    np.testing.assert_array_equal(decoder.chunk(1), array[1:2])
+    np.testing.assert_array_equal(decoder.chunk(2), np.full((1, 2), 7.0))
+    array.append(np.arange(10, dtype=np.float32).reshape(5, 2))  # into shard 0, then shard 1
+    for chunk in range(8):
+        np.testing.assert_array_equal(decoder.chunk(chunk), array[chunk : chunk + 1])
+    np.testing.assert_array_equal(np.concatenate(decoder.chunks(1, 7)), array[1:8])
+
+
+def test_a_damaged_shard_is_a_store_error_naming_its_chunk(root):
+    array = _array(root, "rgb", np.zeros((8, 6, 5, 3), dtype=np.uint8) + 9, 1, 4)
+    path = root.store.root / "rgb" / array.metadata.encode_chunk_key((1, 0, 0, 0))
+    data = bytearray(path.read_bytes())
+    index = SyncChunkDecoder.of(array)._index(1, open(path, "rb"))
+    offset, size = (int(v) for v in index[2])  # chunk 6's bytes
+    data[offset + size // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    reader = ChunkedReader(1 << 20, source="store.zarr")
+    np.testing.assert_array_equal(reader.read("rgb", array, np.array([0, 5])), array[[0, 5]])
+    with pytest.raises(StoreError, match=r"'data/rgb' chunk 6 \(rows \[6, 7\)\) cannot be decoded"):
+        reader.read("rgb", array, np.array([6]))
+    data[-2] ^= 0xFF  # the index's checksum
+    path.write_bytes(bytes(data))
+    with pytest.raises(StoreError, match="'data/rgb'"):
+        ChunkedReader(1 << 20, source="store.zarr").decode("rgb", array, 0, 8)
+
+
 def test_a_damaged_chunk_is_a_store_error_naming_it(root):
     array = _array(root, "rgb", np.zeros((4, 6, 5, 3), dtype=np.uint8) + 9, 1)
     path = root.store.root / "rgb" / array.metadata.encode_chunk_key((2, 0, 0, 0))
@@ -77,9 +117,10 @@ def test_zarrs_own_path_is_kept_where_the_decoder_does_not_apply(tmp_path):
     split = local.create_array("split", shape=(4, 6), chunks=(2, 3), dtype=np.float32)
     assert SyncChunkDecoder.of(split) is None  # chunked across a frame
     sharded = local.create_array(
-        "sharded", shape=(8, 3), chunks=(2, 3), shards=(4, 3), dtype=np.float32
-    )
-    assert SyncChunkDecoder.of(sharded) is None
+        "sharded", shape=(8, 3), dtype=np.float32,
+        serializer=zarr.codecs.ShardingCodec(chunk_shape=(2, 3), index_location="start"),
+    )  # fmt: skip
+    assert SyncChunkDecoder.of(sharded) is None  # its index first: Zarr's path
     sharded[:] = np.arange(24, dtype=np.float32).reshape(8, 3)
     reader = ChunkedReader(1 << 20)
     rows = np.array([1, 6])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -79,8 +80,23 @@ def test_a_deleted_chunk_is_named_with_its_key_and_rows(store):
         ZarrStorage(store)
 
 
-def test_a_deleted_image_chunk_is_found_by_verify(store):
-    """Image chunks (one per frame) are listed by `verify` only: opening would list every frame."""
+def test_a_deleted_image_shard_is_found_on_opening(store):
+    """Camera frames are sharded: a file holds many frames, so opening lists them cheaply."""
+    _chunk_file(store, "rgb/front", 0, 0, 0, 0).unlink()
+    message = f"{store!r}: 'data/rgb/front' is missing 1 chunk of its committed rows: rows [0, 31)"
+    with pytest.raises(StoreError) as raised:
+        ZarrStorage(store)
+    assert str(raised.value) == message
+
+
+def test_a_deleted_image_chunk_of_an_unsharded_store_is_found_by_verify(tmp_path):
+    """Stores written before sharding (one file per frame) are listed by `verify` only:
+    opening would list every frame."""
+    store = str(tmp_path / "unsharded.zarr")
+    unsharded = mock.patch("kstar_rl.data.zarr_storage.shard_rows", return_value=None)
+    with unsharded, mock.patch("kstar_rl.data.encoding.IMAGE_CHUNK_FRAMES", 1):
+        storage = ZarrStorage(store, mode="w", attributes=ATTRIBUTES)
+        storage.append_episode(synthetic_episode(np.random.default_rng(0), 20), keyframes=[19])
     _chunk_file(store, "rgb/front", 15, 0, 0, 0).unlink()
     problems = ZarrStorage(store).verify()
     assert problems == [

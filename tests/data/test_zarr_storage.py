@@ -106,6 +106,22 @@ def test_index_kinds(store_path):
         storage.get(50)
 
 
+def test_a_cached_store_holds_what_it_stored(store_path):
+    """Depth maps are stored as float16: the in-memory copy of a cached store holds the
+    stored values after an append or an in-place write, as a reopened store reads them."""
+    rng = np.random.default_rng(5)
+    episode = synthetic_episode(rng, 12)
+    episode["depth"] = {"front": rng.random((12, 8, 8)).astype(np.float32) * 3}
+    storage = _write(store_path, [episode], cache=True)
+    rows = storage.get(slice(2, 4))
+    rows["depth", "front"] = rows["depth", "front"] + 0.1
+    storage.set(slice(2, 4), rows)
+    cached = storage.get(slice(0, 12))["depth", "front"].numpy()
+    reopened = ZarrStorage(store_path).get(slice(0, 12))["depth", "front"].numpy()
+    np.testing.assert_array_equal(cached, reopened)
+    assert cached.dtype == np.float32 and not np.array_equal(cached, episode["depth"]["front"])
+
+
 def test_metadata_attributes_and_statistics(store_path):
     rng = np.random.default_rng(2)
     episodes = [synthetic_episode(rng, 25) for _ in range(3)]
@@ -127,12 +143,20 @@ def test_metadata_attributes_and_statistics(store_path):
     assert reopened.attributes["robot"] == "panda"
     assert reopened.attributes["format_version"] == layout.FORMAT_VERSION
     assert reopened._info["statistics"]["frames"] == 75  # stored, not recomputed
-    # arrays: images one frame per chunk, low-dim keys in time blocks (Blosc zstd), depth
-    # maps in blocks of about 64 KiB, images and maps with Blosc lz4hc (kstar_rl/data/encoding.py)
+    # arrays: images 8 frames per chunk, low-dim keys in time blocks (Blosc zstd), depth
+    # maps as float16 in blocks of about 64 KiB, images and maps with Blosc lz4hc, cameras'
+    # arrays sharded (kstar_rl/data/encoding.py)
     root = zarr.open_group(store_path, mode="r")
-    assert root["data/rgb/front"].chunks[0] == 1
+    assert root["data/rgb/front"].chunks[0] == 8 and root["data/rgb/front"].shards is not None
+    assert root["data/joint_pos"].shards is None
     depth = root["data/depth/front"]
-    assert depth.chunks[0] == max(1, (64 << 10) // (depth.shape[1] * depth.shape[2] * 4))
+    assert depth.dtype == np.float16 and reopened.get(0)["depth", "front"].dtype == torch.float32
+    given = np.concatenate([e["depth"]["front"] for e in episodes])
+    np.testing.assert_array_equal(
+        reopened.get(slice(0, 75))["depth", "front"].numpy(),
+        given.astype(np.float16).astype(np.float32),
+    )
+    assert depth.chunks[0] == max(1, (64 << 10) // (depth.shape[1] * depth.shape[2] * 2))
     assert root["data/joint_pos"].chunks[0] > 1000  # 4 float32 joints: 16384 rows
     assert root["data/joint_pos"].compressors[0].cname.value == "zstd"
     assert root["data/tcp_pose"].compressors[0].cname.value == "zstd"  # [2, 7]: not a map
