@@ -24,7 +24,7 @@ DOCUMENTS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "doc
 # (document, first line of the block's code) -> {text in the block: what runs instead}
 SMALL = {
     # one worker here; two spawned workers (what the block's guard is for) under test-all
-    ("README.md", "import torch"): {"episodes=20, workers=2": "episodes=1, workers=1"},
+    ("docs/api.md", "import torch"): {"episodes=20, workers=2": "episodes=1, workers=1"},
     ("docs/policy.md", "from kstar_rl.data.collection import CollectionConfig, collect"): {
         '"lift_ball", 100, seen': '"lift_ball", 1, seen',
         'preset="image_cpu", device="auto"': (
@@ -141,7 +141,7 @@ def test_the_docs_training_blocks_run(project, tmp_path):
 def test_the_readme_parts_block_runs_with_spawned_workers(project, tmp_path):
     """The "Using the parts" block with two evaluation workers: spawned processes re-import
     the script, which its ``__main__`` guard makes safe."""
-    key = ("README.md", "import torch")
+    key = ("docs/api.md", "import torch")
     blocks = [b for b in code_blocks() if (b[0], b[2].strip().splitlines()[0]) == key]
     swaps = {key: {"episodes=20, workers=2": "episodes=2, workers=2"}}
     failures = run_blocks(project, blocks, tmp_path, swaps)
