@@ -55,10 +55,12 @@ import numpy as np
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from kstar_rl.data import ZarrStorage
-from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.data.collection import COLLECTED_BY, CollectionConfig, collect
+from kstar_rl.data.fingerprint import store_fingerprint
 from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.evaluation import EVAL_SEED_OFFSET, EvaluationReport, evaluate, mean_gap_interval
 from kstar_rl.modules.policies import POLICIES
+from kstar_rl.provenance import UNKNOWN, code_commit
 from kstar_rl.recipe_settings import (
     COUNT,
     FLAG,
@@ -136,6 +138,7 @@ SETTINGS = {
     "episodes": COUNT,
     "keptback_seed": Setting(int, minimum=0, nullable=True),
     "finished_only": FLAG,
+    "store_from_other_code": FLAG,
     "eval_every": Setting(int, minimum=0),
     "eval_episodes": COUNT,
     "eval_videos": Setting(int, minimum=0),
@@ -336,6 +339,7 @@ def trained_result(
         **{key: plain(cfg.get(key, default)) for key, default in TRAINING_KEYS.items()},
         "uses_kinematics": bool(settings.model_config("panda", 1).use_kinematics),
         "evaluations": trained["evaluations"],
+        **store_provenance(store),
     }
     (folder / "result.json").write_text(json.dumps(result, indent=1))
     return result
@@ -357,6 +361,7 @@ def reused_result(
     if result_file.exists():
         result = json.loads(result_file.read_text())
         check_trained_alike(cfg, result, result_file)
+        check_same_store(cfg, result, result_file)
         if result["episodes"] >= cfg.episodes:
             return result
         if not result.get("same_run_as"):
@@ -368,6 +373,7 @@ def reused_result(
     trained = out / origin  # the cell that trained: its result is never behind a copy's
     result = json.loads((trained / "result.json").read_text())
     check_trained_alike(cfg, result, trained / "result.json")
+    check_same_store(cfg, result, trained / "result.json")
     if result["episodes"] < cfg.episodes:
         result = reevaluate(cfg, trained, result)
     result.update(suite=suite, variant=variant, same_run_as=origin)
@@ -398,7 +404,44 @@ def demonstrations(cfg: DictConfig, task: str, demos: int) -> Path:
     store.parent.mkdir(parents=True, exist_ok=True)
     log.info("%s: %d demonstrations in %s", task, demos, store)
     collect(str(store), CollectionConfig.for_policy(task, demos, observation, workers=cfg.workers))
+    check_store_code(cfg, store)
     return store
+
+
+def check_store_code(cfg: DictConfig, store: Path) -> None:
+    """Refuse a store found by name that other code wrote (its ``collected_by`` commits):
+    a cell trained on it would not be what this code's demonstrations give."""
+    commits = ZarrStorage(store).attributes.get(COLLECTED_BY, [UNKNOWN])
+    others = [c for c in commits if c != code_commit()]
+    if others and not cfg.get("store_from_other_code"):
+        raise ValueError(
+            f"{store} holds demonstrations written by other code ({', '.join(others)}; this is "
+            f"{code_commit()}): delete it to re-collect, or pass store_from_other_code=true to "
+            "train on it anyway (each cell records the store's commits and fingerprint)"
+        )
+
+
+def store_provenance(store: Path) -> dict:
+    """What a cell records of the code and the demonstrations behind it."""
+    return {
+        "commit": code_commit(),
+        "store_fingerprint": store_fingerprint(store),
+        "store_collected_by": ZarrStorage(store).attributes.get(COLLECTED_BY, [UNKNOWN]),
+    }
+
+
+def check_same_store(cfg: DictConfig, result: dict, result_file: Path) -> None:
+    """Refuse to reuse a finished cell whose demonstrations were not the store now there."""
+    recorded = result.get("store_fingerprint")
+    store = store_path(cfg, result["task"], result["demos"])
+    if recorded is None or not store.exists():
+        return
+    if store_fingerprint(store) != recorded:
+        raise ValueError(
+            f"{result_file} was trained on demonstrations with fingerprint {recorded[:12]}, "
+            f"but {store} now holds {store_fingerprint(store)[:12]}: use a fresh out_dir, or "
+            "delete the cell to train it again"
+        )
 
 
 def evaluation(
@@ -573,8 +616,8 @@ def cell_lines(results: list[dict]) -> list[str]:
         "",
         "| suite | variant | task | seed | during training (step: success %) | success % (95% CI) "
         "| kept-back success % (95% CI) | IK failure % | self-collision % | keyframes / episode "
-        "| same run as |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| same run as | commit | store |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def success(summary: dict | None) -> str:
@@ -589,7 +632,9 @@ def cell_lines(results: list[dict]) -> list[str]:
             f"| {r['suite']} | {r['variant']} | {r['task']} | {r['seed']} | {during or '–'} "
             f"| {success(r)} | {success(r.get('keptback'))} "
             f"| {100 * r['ik_failure_rate']:.0f} | {100 * r['self_collision_rate']:.0f} "
-            f"| {r['mean_keyframe_steps']:.1f} | {r.get('same_run_as') or '–'} |"
+            f"| {r['mean_keyframe_steps']:.1f} | {r.get('same_run_as') or '–'} "
+            f"| {r.get('commit', 'not recorded')[:12]} "
+            f"| {r.get('store_fingerprint', 'not recorded')[:12]} |"
         )
     return [*lines, ""]
 

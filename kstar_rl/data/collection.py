@@ -25,6 +25,7 @@ from kstar_rl.envs.registration import make_task_env
 from kstar_rl.envs.tasks import check_task_options, make_task
 from kstar_rl.keys import SELF_COLLISION
 from kstar_rl.observation import PolicyObservation
+from kstar_rl.provenance import code_commit
 
 MAX_ROUNDS = 100  # give up when this many rounds of seeds commit nothing new
 
@@ -140,6 +141,16 @@ def store_attributes(
     return attributes
 
 
+COLLECTED_BY = "collected_by"  # the store attribute: the commits whose code wrote its episodes
+
+
+def record_collecting_code(storage: ZarrStorage) -> None:
+    """Add this code's commit (`kstar_rl.provenance.code_commit`) to ``collected_by``."""
+    commits = list(storage.attributes.get(COLLECTED_BY, []))
+    if code_commit() not in commits:
+        storage.set_attributes(**{COLLECTED_BY: [*commits, code_commit()]})
+
+
 def collect(
     store: str,
     config: CollectionConfig,
@@ -175,6 +186,8 @@ def collect(
             f"{store!r} was recorded with task options {recorded_options or 'none'}, this "
             f"collection asks for {dict(config.task_options) or 'none'}"
         )
+    if storage.n_episodes < config.episodes:  # this code writes episodes into the store
+        record_collecting_code(storage)
     history = dict(storage.attributes.get("collection", {}))
     known_failures = {int(s): r for s, r in history.get("failed_seeds", {}).items()}
     done = set(storage.episode_seeds.tolist()) | set(known_failures)

@@ -333,6 +333,23 @@ class ZarrStorage(Storage):
             raise KeyError(f"{self.store_path!r} has no key {key!r}")
         return tuple(self._arrays[path].shape[1:])
 
+    def frame_dtype(self, key: str | tuple[str, ...]) -> np.dtype:
+        """The dtype ``key``'s frames were appended in (and are read back in)."""
+        path = layout.key_to_path(key)
+        if path not in self._arrays:
+            raise KeyError(f"{self.store_path!r} has no key {key!r}")
+        spec = self._info.get("keys", {}).get(path)
+        return np.dtype(spec["dtype"]) if spec else self._arrays[path].dtype
+
+    def read_rows(self, key: str | tuple[str, ...], start: int, stop: int) -> np.ndarray:
+        """Committed rows ``[start, stop)`` of one key, decoded, without caching them."""
+        path = layout.key_to_path(key)
+        if path not in self._arrays:
+            raise KeyError(f"{self.store_path!r} has no key {key!r}")
+        if not 0 <= start <= stop <= self._length:
+            raise IndexError(f"rows [{start}, {stop}) are outside [0, {self._length})")
+        return self._as_given(path, self._reader.decode(path, self._arrays[path], start, stop))
+
     @property
     def n_episodes(self) -> int:
         return len(self._ends)

@@ -10,6 +10,7 @@ batch_size: 64
 episodes: 20
 keptback_seed: null    # also evaluate every cell on `episodes` seeds from this one (e.g. 200000),
                        # into <cell>/keptback: seeds nobody looked at while choosing settings
+store_from_other_code: false  # train on a store found by name that other code collected
 finished_only: false   # tabulate the finished cells, list the others as not run; nothing trains
 eval_every: 1000       # success vs training step (the supplement's Figure C)
 eval_episodes: 10

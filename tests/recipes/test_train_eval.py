@@ -12,10 +12,13 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from kstar_rl.data.collection import CollectionConfig, collect
+from kstar_rl.data import ZarrStorage
+from kstar_rl.data.collection import COLLECTED_BY, CollectionConfig, collect
+from kstar_rl.data.fingerprint import store_fingerprint
 from kstar_rl.evaluation import EvaluationReport, evaluate, wilson_interval
 from kstar_rl.modules import KStarDiffuser
 from kstar_rl.pretrained import pretrained_tasks
+from kstar_rl.provenance import code_commit
 from kstar_rl.training import (
     TrainSettings,
     build_run,
@@ -343,6 +346,22 @@ def test_reproduce_at_tiny_scale(reproduced):
     assert (
         recipe.run_cell(tabulating, "main", variant, task, cell_overrides, 0, tmp_path / "out")
         == again
+    )
+    # provenance: each cell records the commit and the store's fingerprint; a store other
+    # code collected, or a cell trained on other demonstrations, is refused
+
+    store = tmp_path / "data" / "lift_ball_2.zarr"
+    assert results[0]["commit"] == code_commit()
+    assert results[0]["store_fingerprint"] == store_fingerprint(store)
+    assert f"| {code_commit()[:12]} | {store_fingerprint(store)[:12]} |" in table
+    stale = {**results[0], "store_fingerprint": "f" * 64}
+    with pytest.raises(ValueError, match="was trained on demonstrations with fingerprint ffff"):
+        recipe.check_same_store(cfg, stale, tmp_path / "result.json")
+    ZarrStorage(store, mode="a").set_attributes(**{COLLECTED_BY: ["0123abcd"]})
+    with pytest.raises(ValueError, match=r"written by other code \(0123abcd; this is"):
+        recipe.demonstrations(cfg, "lift_ball", 2)
+    recipe.demonstrations(
+        reproduce_config([*overrides, "store_from_other_code=true"]), "lift_ball", 2
     )
     listed = recipe.markdown({}, [], tabulating, [], ["main / kstar / lift_ball / seed 1"])
     assert "## Not run\n\n- main / kstar / lift_ball / seed 1" in listed
