@@ -48,6 +48,13 @@ EPISODE_SEED = "episode_seed"
 EPISODE_ERROR = "episode_error"
 IS_INIT = "is_init"  # TorchRL's InitTracker entry: True at an episode's first step
 TASK_STAGE = "task_stage"  # the highest stage of a staged benchmark reached (gym-aloha's reward)
+PHYSICS_STEPS = "physics_steps"  # MuJoCo steps the keyframe took
+ACTION_CLIPPED = "action_clipped"  # the keyframe was clipped to the workspace
+
+# the actor's outputs beside the action
+ACTION_CHUNK = "action_chunk"  # the whole predicted keyframe chunk
+PREDICTED_JOINT_POS = "predicted_joint_pos"  # the kinematic module's joints for the chunk
+GRAPH_NODES = "graph_nodes"  # the robot graph's node features (under observation)
 
 # the policy's low-dimensional state keys; the dense keys a store records every frame
 LOW_DIM_KEYS = (JOINT_POS, GRIPPER, TCP_POSE, OBJECT_STATE)

@@ -2,6 +2,7 @@
 `kstar_rl/keys.py`; the rest of the package imports the names (docstrings and messages aside).
 """
 
+import ast
 import io
 import tokenize
 from pathlib import Path
@@ -39,3 +40,33 @@ def test_key_literals_live_in_keys_py_only():
 def test_the_check_sees_a_literal():
     assert key_literals('x = obs["joint_pos"]\n') == [(1, "joint_pos")]
     assert key_literals('"""a "joint_pos" docstring"""\nf"{1} joint_pos"\n') == []
+
+
+KEY_NAMES = {k for k, v in vars(keys).items() if k.isupper() and isinstance(v, str)}
+
+
+def nested_key_literals(source: str) -> list[tuple[int, str]]:
+    """(line, text) of each string in a nested key that starts with a keys.py name, such as
+    ``(OBSERVATION, "graph_nodes")``: a key keys.py does not hold yet."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if not isinstance(node, ast.Tuple) or not node.elts:
+            continue
+        first = node.elts[0]
+        if isinstance(first, ast.Name) and first.id in KEY_NAMES:
+            found += [
+                (e.lineno, e.value)
+                for e in node.elts[1:]
+                if isinstance(e, ast.Constant) and isinstance(e.value, str)
+            ]
+    return found
+
+
+def test_nested_keys_are_made_of_keys_py_names():
+    offenders = [
+        f"{path.relative_to(PACKAGE)}:{line}: {text!r}"
+        for path in sorted(PACKAGE.rglob("*.py"))
+        for line, text in nested_key_literals(path.read_text())
+    ]
+    assert not offenders, "add these keys to kstar_rl/keys.py:\n" + "\n".join(offenders)
+    assert nested_key_literals('K = (OBSERVATION, "graph_nodes")\n') == [(1, "graph_nodes")]

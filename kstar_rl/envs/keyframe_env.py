@@ -22,6 +22,7 @@ from kstar_rl.envs.controller import ExecutionReport
 from kstar_rl.geometry import as_finite_vector, as_unit_quaternion
 from kstar_rl.keys import (
     ACTION,
+    ACTION_CLIPPED,
     DEPTH,
     GRIPPER,
     GRIPPER_COMMAND,
@@ -31,6 +32,7 @@ from kstar_rl.keys import (
     JOINT_VEL,
     KEYFRAME_ENDS,
     OBJECT_STATE,
+    PHYSICS_STEPS,
     POINTS,
     RGB,
     SELF_COLLISION,
@@ -159,8 +161,8 @@ class KeyframeEnv(gym.Env):
             IK_FAILURE: report.ik_failure.astype(bool),
             SELF_COLLISION: np.bool_(report.self_collision),
             TABLE_COLLISION: np.bool_(report.table_collision),
-            "physics_steps": np.int64(report.physics_steps),
-            "action_clipped": np.bool_(clipped),
+            PHYSICS_STEPS: np.int64(report.physics_steps),
+            ACTION_CLIPPED: np.bool_(clipped),
         }
 
     # -- per control step ------------------------------------------------------------------

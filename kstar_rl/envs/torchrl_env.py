@@ -16,15 +16,23 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import GymWrapper, RenameTransform, TransformedEnv, default_info_dict_reader
 
 from kstar_rl.envs.registration import env_id
-from kstar_rl.keys import IK_FAILURE, OBSERVATION, SELF_COLLISION, SUCCESS, TABLE_COLLISION
+from kstar_rl.keys import (
+    ACTION_CLIPPED,
+    IK_FAILURE,
+    OBSERVATION,
+    PHYSICS_STEPS,
+    SELF_COLLISION,
+    SUCCESS,
+    TABLE_COLLISION,
+)
 
 INFO_KEYS = (
     SUCCESS,
     IK_FAILURE,
     SELF_COLLISION,
     TABLE_COLLISION,
-    "physics_steps",
-    "action_clipped",
+    PHYSICS_STEPS,
+    ACTION_CLIPPED,
 )
 
 

@@ -39,7 +39,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs.utils import ExplorationType, exploration_type
 
 from kstar_rl.devices import cpu_threads
-from kstar_rl.keys import ACTION, IS_INIT, OBSERVATION
+from kstar_rl.keys import ACTION, ACTION_CHUNK, IS_INIT, OBSERVATION, PREDICTED_JOINT_POS
 from kstar_rl.modules.kstar import KStarDiffuser
 
 DETERMINISTIC_TYPES = (ExplorationType.DETERMINISTIC, ExplorationType.MODE)
@@ -108,9 +108,9 @@ class KStarActor(TensorDictModuleBase):
         self.reset_plans()
         tracks_episodes = n_execute > 1 or ensemble is not None
         self.in_keys = model.observation.nested_keys() + ([IS_INIT] if tracks_episodes else [])
-        self.out_keys = [ACTION, "action_chunk"]
+        self.out_keys = [ACTION, ACTION_CHUNK]
         if model.config.use_kinematics:
-            self.out_keys.append("predicted_joint_pos")
+            self.out_keys.append(PREDICTED_JOINT_POS)
 
     def reset_plans(self) -> None:
         """Forget the chunks being executed: every row samples at its next call."""
@@ -201,14 +201,14 @@ class KStarActor(TensorDictModuleBase):
         step = self._plan(tensordict, flat.to(device), home)
         rows = torch.arange(len(step))
         chunk = self._chunk.reshape(*batch, *self._chunk.shape[1:])
-        tensordict.set("action_chunk", chunk)
+        tensordict.set(ACTION_CHUNK, chunk)
         if self.ensemble is not None:
             action = self._ensembled(tensordict, self._chunk).reshape(*batch, -1)
         else:
             action = self._chunk[rows, step].reshape(*batch, -1)
         joints = self._joints
         if joints is not None:
-            tensordict.set("predicted_joint_pos", joints.reshape(*batch, *joints.shape[1:]))
+            tensordict.set(PREDICTED_JOINT_POS, joints.reshape(*batch, *joints.shape[1:]))
         if self.posture_in_action:
             n_joints = self.model.robot.n_joints
             posture = (

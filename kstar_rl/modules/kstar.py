@@ -28,6 +28,7 @@ from kstar_rl.keys import (
     ACTION,
     ACTION_IS_PAD,
     DEPTH,
+    GRAPH_NODES,
     GRIPPER,
     JOINT_POS,
     OBJECT_STATE,
@@ -360,8 +361,8 @@ class KStarDiffuser(nn.Module):
             h = torch.cat([h, self.vision(newest[RGB], newest.get(DEPTH), newest.get(POINTS))], -1)
         parts = [self.fusion(h, self._text(observation))]
         if self.graph_encoder is not None:
-            if "graph_nodes" in observation.keys():
-                nodes = observation.get("graph_nodes")
+            if GRAPH_NODES in observation.keys():
+                nodes = observation.get(GRAPH_NODES)
             else:
                 nodes = self.graph_features.node_features(observation.get(JOINT_POS).float())
             parts.append(self.graph_encoder(nodes))

@@ -20,13 +20,13 @@ from tensordict import NestedKey, TensorDictBase
 from torchrl.data import Unbounded
 from torchrl.envs.transforms import Transform
 
-from kstar_rl.keys import JOINT_POS, OBSERVATION
+from kstar_rl.keys import GRAPH_NODES, JOINT_POS, OBSERVATION
 from kstar_rl.robots import Kinematics, RobotGraph
 from kstar_rl.robots.description import BimanualRobot
 from kstar_rl.robots.kinematics import NUMPY_ROWS
 
 JOINTS_KEY = (OBSERVATION, JOINT_POS)
-GRAPH_NODES_KEY = (OBSERVATION, "graph_nodes")
+GRAPH_NODES_KEY = (OBSERVATION, GRAPH_NODES)
 
 
 class RobotGraphFeatures(Transform):

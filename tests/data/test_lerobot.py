@@ -281,3 +281,23 @@ def test_pooled_statistics_are_the_statistics_of_all_frames():
     image = episode_statistics(frames, image=True)
     assert image["mean"].shape == (3, 1, 1) and image["count"].tolist() == [4]
     np.testing.assert_allclose(image["max"].ravel(), frames.reshape(-1, 3).max(0) / 255)
+
+
+def test_a_mapping_file_names_what_is_wrong(tmp_path):
+    """Mappings without Python: a YAML file or a shipped preset, refused by name when wrong."""
+    aloha = LeRobotMapping.from_file("aloha")
+    assert aloha.joint_pos.indices == (0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 11, 12)
+    assert aloha.images == {"top": "observation.images.top"}
+    assert LeRobotMapping.aloha(cameras=("top", "left")).images["left"] == "observation.images.left"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("robot: panda\njoint_pos: observation.state\ngripper: x\ngrippers: y\n")
+    with pytest.raises(ValueError, match=r"bad.yaml: unknown mapping fields \['grippers'\]"):
+        LeRobotMapping.from_file(bad)
+    bad.write_text("robot: panda\ngripper: {column: x, index: [1]}\n")
+    with pytest.raises(ValueError, match=r"a mapping needs \['joint_pos'\]"):
+        LeRobotMapping.from_file(bad)
+    bad.write_text("robot: panda\njoint_pos: a\ngripper: {column: x, index: [1]}\n")
+    with pytest.raises(ValueError, match=r"gripper: unknown keys \['index'\]"):
+        LeRobotMapping.from_file(bad)
+    with pytest.raises(FileNotFoundError, match=r"a preset: \['aloha'\]"):
+        LeRobotMapping.from_file("alhoa")

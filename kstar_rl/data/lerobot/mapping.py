@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -92,11 +92,13 @@ class LeRobotMapping:
         unknown = sorted(set(values) - known)
         if unknown:
             raise ValueError(f"unknown mapping fields {unknown}; a mapping has {sorted(known)}")
-        missing = sorted({"robot", "joint_pos", "gripper"} - set(values))
+        required = {f.name for f in fields(cls) if f.default is MISSING}
+        required -= {f.name for f in fields(cls) if f.default_factory is not MISSING}
+        missing = sorted(required - set(values))
         if missing:
             raise ValueError(f"a mapping needs {missing}")
         out = dict(values)
-        for name in ("joint_pos", "gripper", "gripper_command", "joint_vel"):
+        for name in (f.name for f in fields(cls) if "ColumnSlice" in str(f.type)):
             if out.get(name) is not None:
                 out[name] = _column_slice(name, out[name])
         if "gripper_range" in out:

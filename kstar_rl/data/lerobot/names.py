@@ -63,7 +63,7 @@ def element_names(
     by the robot's joint names, per-arm values by arm (``left.x`` ... ``left.gripper``),
     anything else by its index (``"3_12"`` for element ``[3, 12]``)."""
     size = int(np.prod(shape, dtype=np.int64))
-    per_arm = [f"{arm}.{c}" for arm in arm_names for c in (*POSE, "gripper")]
+    per_arm = [f"{arm}.{c}" for arm in arm_names for c in (*POSE, GRIPPER)]
     known = {
         JOINT_POS: list(joint_names),
         JOINT_VEL: list(joint_names),
