@@ -11,7 +11,7 @@ EXTRAS ?= aloha,lerobot,tensorboard,wandb,mlflow,s3,ray,dev
 STAMP := $(VENV)/.kstar-rl-installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test test-all lint bench install clean
+.PHONY: demo test test-all lint bench mutants install clean
 
 install: $(STAMP)
 
@@ -49,5 +49,11 @@ bench: $(STAMP)
 	$(PY) bench/kinematic_targets.py
 	$(PY) bench/baselines.py
 
+# mutation testing (pyproject.toml's [tool.mutmut], docs/testing.md): hours for every module;
+# MUTANTS="kstar_rl.modules.loss.*" runs one module's mutants (after one pass of the tests)
+mutants: $(STAMP)
+	OMP_NUM_THREADS=1 $(PY) -m mutmut run --max-children 2 $(MUTANTS)
+	$(PY) -m mutmut results
+
 clean:
-	rm -rf $(VENV) outputs .pytest_cache .ruff_cache
+	rm -rf $(VENV) outputs mutants .pytest_cache .ruff_cache

@@ -97,3 +97,44 @@ def test_expert_keyframes_are_recovered(task):
         assert np.all(nearest <= 10), (seed, commanded, found)
         assert len(found) <= len(commanded) + 1, (seed, commanded, found)
         assert found[-1] == len(trajectory["time"]) - 1
+
+
+def test_every_boundary_of_the_rule_on_a_hand_made_trajectory():
+    """Each clause of the rule at its boundary, on one joint and one gripper whose keyframes
+    are known by hand (thresholds powers of two, so every comparison is exact)."""
+    rule = KeyframeRule(velocity_threshold=0.125, rest_threshold=0.0078125, min_motion=0.015625)
+    moving, slow, rest = 1.0, 0.03125, 0.00390625
+    n = 50
+    speed = np.full(n, moving)
+    position = 0.1 * np.arange(n)
+    gripper = np.zeros(n)
+    gripper[35:] = 1.0  # a grasp at frame 35: frames 34-36 are not steady (i-2 .. i+1)
+
+    def stop(frames, speeds, at=None, value=None):
+        speed[frames] = speeds
+        if at is not None:
+            position[at] = value
+
+    stop([3, 4], [slow, rest], 4, 0.0)  # back where frame 0 was: not a keyframe
+    stop([8, 9, 10], [0.125] * 3, 8, 1.0)  # speed at the threshold is stopped; none at rest
+    stop([13, 14, 15], [rest, slow, 0.0078125], 15, 2.0)  # at rest includes the threshold
+    stop([18, 19], [slow, rest], 19, 2.015625)  # moved exactly min_motion: a keyframe
+    stop([23, 24], [slow, rest], 24, 3.0)  # followed by a stop within min_motion: dropped
+    stop([27, 28], [slow, rest], 28, 3.0078125)
+    stop([32, 33], [slow, rest], 33, 4.0)  # arriving at the grasp
+    stop([34, 35, 36], [3 / 256] * 3)  # stopped and slowest, but the gripper changes
+    stop([37, 38, 39], [4 / 256, slow, slow], 37, 4.0)  # closed: the same pose, a new keyframe
+    stop([42, 43, 44], [0.0625, slow, 0.0625], 43, 5.0)  # none at rest: the slowest frame
+    stop([47, 48], [slow, rest], 48, 6.0)  # next to the last frame: dropped
+    keyframes = discover_keyframes(speed[:, None], position[:, None], gripper[:, None], rule)
+    assert keyframes.dtype == np.int64
+    assert keyframes.tolist() == [8, 15, 19, 28, 33, 37, 43, 49]
+    # a stop at the very end is the last keyframe once; one frame has no keyframe
+    speed[46:] = rest
+    ending = discover_keyframes(speed[:, None], position[:, None], gripper[:, None], rule)
+    assert ending.tolist() == [8, 15, 19, 28, 33, 37, 43, 49]
+    late = np.ones((10, 1))
+    late[8] = 0.0  # the only stop, next to the last frame
+    assert discover_keyframes(late, np.arange(10.0)[:, None], np.zeros((10, 1))).tolist() == [9]
+    single = discover_keyframes(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)))
+    assert single.dtype == np.int64 and single.tolist() == []
