@@ -7,13 +7,13 @@ from kstar_rl.transforms.graph_features import (
     RobotGraphFeatures,
 )
 from kstar_rl.transforms.history import KeyframeHistory, frame_ranks_from_spec
-from kstar_rl.transforms.instruction import TEXT_FEATURES, InstructionFeatures
+from kstar_rl.transforms.instruction import TEXT_FEATURES_KEY, InstructionFeatures
 from kstar_rl.transforms.normalize import MinMaxNormalize
 
 __all__ = [
     "GRAPH_NODES_KEY",
     "JOINTS_KEY",
-    "TEXT_FEATURES",
+    "TEXT_FEATURES_KEY",
     "InstructionFeatures",
     "KeyframeHistory",
     "MinMaxNormalize",

@@ -16,7 +16,7 @@ from torchrl.envs.transforms import Transform
 
 from kstar_rl import keys
 
-TEXT_FEATURES = (keys.OBSERVATION, keys.TEXT_FEATURES)  # its nested key
+TEXT_FEATURES_KEY = (keys.OBSERVATION, keys.TEXT_FEATURES)  # its nested key
 
 
 class InstructionFeatures(Transform):
@@ -27,7 +27,7 @@ class InstructionFeatures(Transform):
         out_key: where it goes (default ``("observation", "text_features")``).
     """
 
-    def __init__(self, features: torch.Tensor, out_key: NestedKey = TEXT_FEATURES):
+    def __init__(self, features: torch.Tensor, out_key: NestedKey = TEXT_FEATURES_KEY):
         super().__init__(in_keys=[], out_keys=[out_key])
         features = torch.as_tensor(features, dtype=torch.float32)
         if features.ndim != 1 or not torch.isfinite(features).all():

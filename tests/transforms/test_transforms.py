@@ -18,7 +18,7 @@ from kstar_rl.envs import make_env
 from kstar_rl.robots import Kinematics, RobotGraph, make_robot
 from kstar_rl.transforms import (
     GRAPH_NODES_KEY,
-    TEXT_FEATURES,
+    TEXT_FEATURES_KEY,
     InstructionFeatures,
     KeyframeHistory,
     MinMaxNormalize,
@@ -180,10 +180,10 @@ def test_instruction_features_in_an_env_and_a_replay_batch():
     env.append_transform(InstructionFeatures(feature))
     check_env_specs(env)
     rollout = env.rollout(2, lambda td: td.set("action", reachable_action_flat(td)))
-    assert rollout["next", *TEXT_FEATURES].shape == (2, 8)
-    torch.testing.assert_close(rollout[TEXT_FEATURES][0], feature)
+    assert rollout["next", *TEXT_FEATURES_KEY].shape == (2, 8)
+    torch.testing.assert_close(rollout[TEXT_FEATURES_KEY][0], feature)
     batch = InstructionFeatures(feature)(TensorDict({}, batch_size=[5]))
-    assert batch[TEXT_FEATURES].shape == (5, 8)
+    assert batch[TEXT_FEATURES_KEY].shape == (5, 8)
     with pytest.raises(ValueError, match="finite"):
         InstructionFeatures(torch.tensor([1.0, float("nan")]))
 
