@@ -23,6 +23,11 @@ paper's numbers, docs/method.md §6, KStar's mean gap over DP-EE with a bootstra
 row per cell) and PNG plots, named after the suite, so that suites run one after another into
 one out_dir (they share cells: `finished_twin`) keep each other's tables.
 
+Each cell records the commit it was trained at and its store's content fingerprint
+(`kstar_rl.data.fingerprint`), both in the cells table. A store found by name that other code
+collected (its ``collected_by`` commits) is refused unless ``store_from_other_code=true``; a
+finished cell whose store now holds other demonstrations is refused as well.
+
 ``preset`` picks the setting (`kstar_rl.training.PRESETS`): ``cpu`` (low-dim with object poses)
 or ``image_cpu`` (two 64 px RGB-D cameras, no object poses). Demonstrations are collected as
 the preset's policy observes them, into ``<data_dir>/<task>_<demos>[_<preset>].zarr``; an
