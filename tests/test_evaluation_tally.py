@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import torch
 from tensordict import TensorDict
 
-from kstar_rl.evaluation import _EpisodeLedger, _worker_env_fns
+from kstar_rl.evaluation.local import _EpisodeLedger, _worker_env_fns
 from kstar_rl.modules import KStarConfig
 
 

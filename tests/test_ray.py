@@ -17,8 +17,8 @@ import torch
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate
+from kstar_rl.evaluation.ray_backend import shards
 from kstar_rl.modules import KStarConfig, KStarDiffuser
-from kstar_rl.ray_evaluation import shards
 
 ray = pytest.importorskip("ray")
 

@@ -253,7 +253,7 @@ def _pool(config: CollectionConfig):
     Ray actors. Every episode comes back here and this process alone writes the store, so
     the store's crash safety does not depend on where the rollouts ran."""
     if config.backend == "ray":
-        from kstar_rl.ray_evaluation import connect
+        from kstar_rl.ray_cluster import connect
 
         connect(config.address, config.workers)
         from ray.util.multiprocessing import Pool

@@ -1,29 +1,21 @@
-"""Evaluating a policy on seeded episodes: success with a confidence interval, failure modes,
-and a few rollouts as a GIF.
-
-Episodes run through a TorchRL collector (`Collector` over a `ParallelEnv` of workers, or
-`MultiSyncCollector`): each worker's env is the task's TorchRL env with `KeyframeHistory`, and
-gymnasium wrappers in the worker give every episode its seed, turn an exception into a recorded
-failure and film the first episodes. Evaluation seeds start at ``EVAL_SEED_OFFSET``, far from
-the demonstration seeds (0, 1, ...).
+"""Evaluation on this machine: seeded episodes through a TorchRL collector (`Collector` over a
+`ParallelEnv` of workers, or `MultiSyncCollector`). Each worker's env is the task's TorchRL env
+with `KeyframeHistory`; gymnasium wrappers in the worker give every episode its seed, turn an
+exception into a recorded failure and film the first episodes.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import tempfile
 import time
 import traceback
-from collections import Counter
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
 
 import gymnasium as gym
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
@@ -36,6 +28,7 @@ from kstar_rl.envs import make_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
 from kstar_rl.envs.ik_posture import IKPostureInAction
 from kstar_rl.envs.tasks import check_task_options, make_task
+from kstar_rl.evaluation.report import EpisodeResult, EvaluationReport
 from kstar_rl.keys import (
     ACTION,
     DENSE_OBSERVATION_KEYS,
@@ -52,131 +45,7 @@ from kstar_rl.modules.config import SAMPLERS
 from kstar_rl.observation import PolicyObservation
 from kstar_rl.transforms import InstructionFeatures, KeyframeHistory, frame_ranks_from_spec
 
-EVAL_SEED_OFFSET = 100_000
 COLLECTORS = ("sync", "multisync")
-BACKENDS = ("local", "ray")
-
-
-def wilson_interval(successes: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate."""
-    if n == 0:
-        return 0.0, 1.0
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
-
-
-def mean_gap_interval(
-    first: Sequence[Sequence[Sequence[bool]]],
-    second: Sequence[Sequence[Sequence[bool]]],
-    draws: int = 10_000,
-    seed: int = 0,
-) -> tuple[float, float, float]:
-    """Mean over tasks of ``first``'s success minus ``second``'s, with a 95% interval.
-
-    Each argument holds, per task, per training seed, the episodes' outcomes. The interval is
-    a two-level bootstrap: training seeds are resampled, then each drawn seed's episodes, so
-    that it carries both the spread between training runs and the evaluation's own noise (a
-    Wilson interval per cell only has the latter).
-    """
-    if len(first) != len(second) or not first:
-        raise ValueError(
-            f"first and second need outcomes for the same tasks, got {len(first)} and "
-            f"{len(second)} tasks"
-        )
-    rng = np.random.default_rng(seed)
-
-    def draw(seeds: Sequence[Sequence[bool]]) -> np.ndarray:
-        """[draws] bootstrap means of one policy on one task."""
-        if not seeds or not all(len(s) for s in seeds):
-            raise ValueError("every task needs at least one seed with at least one episode")
-        runs = [np.asarray(s, dtype=float) for s in seeds]
-        picked = rng.integers(len(runs), size=(draws, len(runs)))
-        means = np.zeros(draws)
-        for slot in range(len(runs)):  # each drawn seed gets its own resample of episodes
-            for k, outcomes in enumerate(runs):
-                rows = np.flatnonzero(picked[:, slot] == k)
-                episodes = rng.integers(len(outcomes), size=(len(rows), len(outcomes)))
-                means[rows] += outcomes[episodes].mean(1)
-        return means / len(runs)
-
-    def observed(seeds: Sequence[Sequence[bool]]) -> float:
-        return float(np.mean([np.mean(s) for s in seeds]))
-
-    gaps = np.mean([draw(a) - draw(b) for a, b in zip(first, second, strict=True)], axis=0)
-    gap = float(np.mean([observed(a) - observed(b) for a, b in zip(first, second, strict=True)]))
-    low, high = np.quantile(gaps, [0.025, 0.975])
-    return gap, float(low), float(high)
-
-
-@dataclass
-class EpisodeResult:
-    seed: int
-    success: bool
-    keyframe_steps: int
-    ik_failure: bool
-    self_collision: bool
-    error: str = ""
-    stage: int = -1  # the highest task stage reached, where the env reports one (gym-aloha)
-
-
-@dataclass
-class EvaluationReport:
-    task: str
-    episodes: list[EpisodeResult] = field(default_factory=list)
-    seconds: float = 0.0
-    video: str | None = None
-
-    @property
-    def success_rate(self) -> float:
-        return float(np.mean([e.success for e in self.episodes])) if self.episodes else 0.0
-
-    def summary(self) -> dict:
-        n = len(self.episodes)
-        successes = sum(e.success for e in self.episodes)
-        low, high = wilson_interval(successes, n)
-        return {
-            "task": self.task,
-            "episodes": n,
-            "success_rate": successes / max(n, 1),
-            "success_ci95": [low, high],
-            "ik_failure_rate": float(np.mean([e.ik_failure for e in self.episodes])) if n else 0.0,
-            "self_collision_rate": float(np.mean([e.self_collision for e in self.episodes]))
-            if n
-            else 0.0,
-            "mean_keyframe_steps": float(np.mean([e.keyframe_steps for e in self.episodes]))
-            if n
-            else 0.0,
-            "errors": sum(bool(e.error) for e in self.episodes),
-            # where failures stopped, on staged benchmarks: stage -> episodes that reached it last
-            "stages": dict(sorted(Counter(e.stage for e in self.episodes if e.stage >= 0).items())),
-            "seconds": self.seconds,
-            "video": self.video,
-        }
-
-    def table(self) -> str:
-        s = self.summary()
-        low, high = s["success_ci95"]
-        return (
-            "| task | episodes | success | 95% CI | IK failure | self-collision | keyframes "
-            "| errors |\n|---|---|---|---|---|---|---|---|\n"
-            f"| {s['task']} | {s['episodes']} | {s['success_rate']:.0%} | {low:.0%}–{high:.0%} | "
-            f"{s['ik_failure_rate']:.0%} | {s['self_collision_rate']:.0%} | "
-            f"{s['mean_keyframe_steps']:.1f} | {s['errors']} |"
-        )
-
-    def write_json(self, path: Path) -> None:
-        data = {"summary": self.summary(), "episodes": [asdict(e) for e in self.episodes]}
-        path.write_text(json.dumps(data, indent=1))
-
-    @classmethod
-    def read_json(cls, path: str | Path) -> EvaluationReport:
-        """A report `write_json` wrote (an evaluation's ``<task>_evaluation.json``)."""
-        data = json.loads(Path(path).read_text())
-        summary = data["summary"]
-        episodes = [EpisodeResult(**episode) for episode in data["episodes"]]
-        return cls(summary["task"], episodes, summary["seconds"], summary["video"])
 
 
 def policy_env(
@@ -347,63 +216,26 @@ class _EpisodeLedger:
         return len(self.done) == len(self.wanted)
 
 
-def evaluate(
+def evaluate_locally(
     model: KStarDiffuser,
     task: str,
     episodes: int,
-    first_seed: int = EVAL_SEED_OFFSET,
-    steps: int | None = None,
-    video_episodes: int = 2,
-    out_dir: str | Path | None = None,
-    progress=None,
-    workers: int = 1,
-    collector: str = "sync",
-    sampler: str | None = None,
-    task_options: dict | None = None,
-    ik_posture: bool = False,
-    device: str | torch.device | None = None,
-    n_execute: int = 1,
-    ensemble: float | None = None,
-    backend: str = "local",
-    address: str | None = None,
+    first_seed: int,
+    steps: int | None,
+    video_episodes: int,
+    out_dir: str | Path | None,
+    progress,
+    workers: int,
+    collector: str,
+    sampler: str | None,
+    task_options: dict,
+    ik_posture: bool,
+    device: str | torch.device | None,
+    n_execute: int,
+    ensemble: float | None,
 ) -> EvaluationReport:
-    """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
-    through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
-    ``sampler`` ("ddpm" or "ddim") override the model's sampling configuration;
-    ``task_options`` go to the task's constructor (`make_task`). ``ik_posture``: the
-    controller's IK is seeded and softly pulled toward the joint head's predicted angles
-    (`IKPostureInAction`; no effect for a policy without the kinematic module).
-    ``n_execute``: keyframes of each predicted chunk executed before sampling again
-    (`KStarActor`; 1 replans at every keyframe); ``ensemble=k``: ACT's temporal ensembling of
-    the overlapping chunks (`KStarActor`). ``backend="ray"`` shards the seeds over ``workers``
-    Ray tasks on the cluster at ``address`` (`kstar_rl.ray_evaluation`; the same per-episode
-    results; a dead worker's shard is run again).
-
-    The envs render what the policy observes (``model.config.observation``: its cameras, at
-    its image size and modalities) and, with language on, carry the feature of ``task``'s
-    instruction (from the model's instruction cache: no text model is needed for an
-    instruction the checkpoint was trained with). ``device`` moves the policy there
-    ("auto", "cpu", "cuda:N"; default: where it is); the envs step on the CPU.
-
-    Worker ``w`` takes seeds ``first_seed + w``, ``+ workers``, ...; episodes past the wanted
-    seeds are dropped. The first ``video_episodes`` seeds are filmed as GIFs in ``out_dir``
-    (none without it). With deterministic sampling every row draws its own seeded noise
-    (`KStarActor`), so the actions, and the result, do not depend on the worker count (up to
-    float rounding in batched layers).
-    """
-    _check_arguments(task, episodes, workers, collector, sampler, task_options)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    task_options = dict(task_options or {})
-    if backend == "ray":
-        from kstar_rl.ray_evaluation import evaluate_on_ray
-
-        return evaluate_on_ray(
-            model, task, episodes, first_seed, workers, video_episodes, out_dir, address,
-            progress, steps=steps, collector=collector, sampler=sampler,
-            task_options=task_options, ik_posture=ik_posture, n_execute=n_execute,
-            ensemble=ensemble,
-        )  # fmt: skip
+    """`evaluate`'s local backend: the seeds through a TorchRL collector over ``workers``
+    envs of this machine (arguments checked by `evaluate`)."""
     if device is not None:
         model = model.to(resolve_device(device))
     started = time.perf_counter()
@@ -446,7 +278,7 @@ def evaluate(
     return report
 
 
-def _check_arguments(
+def check_arguments(
     task: str,
     episodes: int,
     workers: int,

@@ -26,32 +26,12 @@ import shutil
 import time
 from pathlib import Path
 
-from kstar_rl.evaluation import EpisodeResult, EvaluationReport, evaluate
+from kstar_rl.evaluation.local import evaluate_locally
+from kstar_rl.evaluation.report import EpisodeResult, EvaluationReport
 from kstar_rl.modules import KStarDiffuser
+from kstar_rl.ray_cluster import connect
 
 MAX_RETRIES = 3  # runs of a shard whose worker died, after the first
-
-
-def require_ray():
-    try:
-        import ray
-    except ImportError as error:
-        raise ImportError("backend='ray' needs Ray: pip install 'kstar-rl[ray]'") from error
-    return ray
-
-
-def connect(address: str | None = None, workers: int = 1):
-    """Ray, initialised: ``address`` (or ``RAY_ADDRESS``) joins a cluster; otherwise a local
-    one with this machine's cores is started once per process."""
-    ray = require_ray()
-    if not ray.is_initialized():
-        address = address or os.environ.get("RAY_ADDRESS")
-        options = {"ignore_reinit_error": True, "include_dashboard": False, "log_to_driver": False}
-        if address:
-            ray.init(address=address, **options)
-        else:
-            ray.init(num_cpus=max(workers, os.cpu_count() or 1), **options)
-    return ray
 
 
 def shards(first_seed: int, episodes: int, workers: int) -> list[tuple[int, int]]:
@@ -69,14 +49,16 @@ def shards(first_seed: int, episodes: int, workers: int) -> list[tuple[int, int]
 def _evaluate_shard(model, task, first_seed, count, video_episodes, out_dir, options):
     """One shard, in a Ray worker: the local evaluation of seeds first_seed .. + count - 1."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    report = evaluate(
+    report = evaluate_locally(
         model,
         task,
         count,
         first_seed=first_seed,
         video_episodes=video_episodes,
         out_dir=out_dir,
+        progress=None,
         workers=1,
+        device=None,
         **options,
     )
     return report.episodes, report.video
