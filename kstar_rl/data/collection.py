@@ -26,6 +26,7 @@ from kstar_rl.envs.tasks import check_task_options, make_task
 from kstar_rl.keys import SELF_COLLISION
 from kstar_rl.observation import PolicyObservation
 from kstar_rl.provenance import code_commit
+from kstar_rl.ray_cluster import connect
 
 MAX_ROUNDS = 100  # give up when this many rounds of seeds commit nothing new
 
@@ -253,8 +254,6 @@ def _pool(config: CollectionConfig):
     Ray actors. Every episode comes back here and this process alone writes the store, so
     the store's crash safety does not depend on where the rollouts ran."""
     if config.backend == "ray":
-        from kstar_rl.ray_cluster import connect
-
         connect(config.address, config.workers)
         from ray.util.multiprocessing import Pool
 

@@ -12,6 +12,7 @@ from pathlib import Path
 import torch
 
 from kstar_rl.evaluation.local import check_arguments, evaluate_locally
+from kstar_rl.evaluation.ray_backend import evaluate_on_ray
 from kstar_rl.evaluation.report import EVAL_SEED_OFFSET, EvaluationReport
 from kstar_rl.modules import KStarDiffuser
 
@@ -67,8 +68,6 @@ def evaluate(
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     task_options = dict(task_options or {})
     if backend == "ray":
-        from kstar_rl.evaluation.ray_backend import evaluate_on_ray
-
         return evaluate_on_ray(
             model, task, episodes, first_seed, workers, video_episodes, out_dir, address,
             progress, steps=steps, collector=collector, sampler=sampler,

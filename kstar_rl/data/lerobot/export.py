@@ -28,6 +28,7 @@ from kstar_rl.data.lerobot.names import element_names, is_video, lerobot_name
 from kstar_rl.data.lerobot.stats import as_lists, episode_statistics, pooled_statistics
 from kstar_rl.data.lerobot.video import DEFAULT_CODEC, VideoEncoder, codec_name
 from kstar_rl.data.zarr_storage import ZarrStorage
+from kstar_rl.robots import make_robot
 
 CODEBASE_VERSION = "v3.0"
 CHUNKS_SIZE = 1000  # files per chunk folder, LeRobot's default
@@ -105,8 +106,6 @@ def export_lerobot(
     """
     pq = require_pyarrow()
     import pyarrow as pa
-
-    from kstar_rl.robots import make_robot
 
     storage = store if isinstance(store, ZarrStorage) else ZarrStorage(store)
     root = Path(root)

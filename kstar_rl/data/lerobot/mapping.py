@@ -15,12 +15,16 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
+import yaml
+
+from kstar_rl.keys import GRIPPER, GRIPPER_COMMAND, JOINT_POS, JOINT_VEL
 
 PRESETS = Path(__file__).with_name("mappings")
+SLICES = (JOINT_POS, GRIPPER, GRIPPER_COMMAND, JOINT_VEL)  # the fields that are column slices
 
 
 @dataclass(frozen=True)
@@ -98,7 +102,7 @@ class LeRobotMapping:
         if missing:
             raise ValueError(f"a mapping needs {missing}")
         out = dict(values)
-        for name in (f.name for f in fields(cls) if "ColumnSlice" in str(f.type)):
+        for name in SLICES:
             if out.get(name) is not None:
                 out[name] = _column_slice(name, out[name])
         if "gripper_range" in out:
@@ -109,8 +113,6 @@ class LeRobotMapping:
     @classmethod
     def from_file(cls, path: str | os.PathLike) -> LeRobotMapping:
         """A mapping from a YAML file, or a shipped preset by name (``"aloha"``)."""
-        import yaml
-
         file = Path(path)
         if not file.suffix and (PRESETS / f"{path}.yaml").is_file():
             file = PRESETS / f"{path}.yaml"
@@ -129,8 +131,6 @@ class LeRobotMapping:
 
     def with_cameras(self, cameras: tuple[str, ...]) -> LeRobotMapping:
         """The same mapping reading ``observation.images.<name>`` for each of ``cameras``."""
-        from dataclasses import replace
-
         return replace(self, images={name: f"observation.images.{name}" for name in cameras})
 
     @classmethod
@@ -139,8 +139,6 @@ class LeRobotMapping:
     ):
         """LeRobot's ALOHA datasets (``lerobot/aloha_sim_*``, gym-aloha's layout), the shipped
         preset ``mappings/aloha.yaml``."""
-        from dataclasses import replace
-
         preset = cls.from_file("aloha").with_cameras(cameras)
         return replace(preset, image_size=image_size, task=task)
 
