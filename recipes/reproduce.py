@@ -151,6 +151,7 @@ SETTINGS = {
     "anchor_last": FLAG,
     "joint_target": Setting(str, choices=["label", "measured"]),
     "start_weight": Setting(float),
+    "task_options": Setting(dict),
     "progress": FLAG,
     "data_dir": Setting(str),
     "out_dir": Setting(str),
@@ -255,6 +256,7 @@ TRAINING_KEYS = {
     "start_weight": 1.0,
     "preset": "cpu",
     "model": {},
+    "task_options": {},  # what the demonstrations and evaluations ran under (e.g. start_posture)
 }
 
 
@@ -392,12 +394,20 @@ def observed(cfg: DictConfig):
     return preset_config(cfg.preset, plain(cfg.get("model"))).observation
 
 
+def task_options(cfg: DictConfig) -> dict:
+    """The run's task options (e.g. ``start_posture``: `kstar_rl.envs.arm_variation`), for the
+    demonstrations, the training-time and the final evaluations alike."""
+    return dict(sorted((plain(cfg.get("task_options")) or {}).items()))
+
+
 def store_path(cfg: DictConfig, task: str, demos: int) -> Path:
-    """Where a cell's demonstrations live: one store per task, count and preset, and per zoom
-    (the run's ``model`` overrides can zoom a camera, which changes what is recorded)."""
+    """Where a cell's demonstrations live: one store per task, count and preset, per zoom
+    (the run's ``model`` overrides can zoom a camera, which changes what is recorded) and per
+    task option (``task_options``: another scene distribution)."""
     observation = observed(cfg)
     suffix = "" if cfg.preset == "cpu" else f"_{cfg.preset}"
     suffix += "".join(f"_zoom-{camera}{factor:g}" for camera, factor in observation.zoom)
+    suffix += "".join(f"_{name}{value:g}" for name, value in task_options(cfg).items())
     return Path(cfg.data_dir) / f"{task}_{demos}{suffix}.zarr"
 
 
@@ -408,7 +418,10 @@ def demonstrations(cfg: DictConfig, task: str, demos: int) -> Path:
     store = store_path(cfg, task, demos)
     store.parent.mkdir(parents=True, exist_ok=True)
     log.info("%s: %d demonstrations in %s", task, demos, store)
-    collect(str(store), CollectionConfig.for_policy(task, demos, observation, workers=cfg.workers))
+    config = CollectionConfig.for_policy(
+        task, demos, observation, workers=cfg.workers, task_options=task_options(cfg)
+    )
+    collect(str(store), config)
     check_store_code(cfg, store)
     return store
 
@@ -462,6 +475,7 @@ def evaluation(
         video_episodes=0,
         out_dir=folder,
         workers=cfg.workers,
+        task_options=task_options(cfg),
     )
     return summarised(report)
 

@@ -381,6 +381,12 @@ def test_reproduce_at_tiny_scale(reproduced):
     assert results[0]["model"] == {}
     with pytest.raises(ValueError, match=r"was trained with model=\{\}, but this run asks"):
         recipe.run_cell(keypoints, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+    # task options (varied start postures): their own store, refused on a cell trained without
+    varied = reproduce_config([*overrides, "task_options={start_posture: 0.3}"])
+    assert recipe.store_path(varied, task, 2).name == "lift_ball_2_start_posture0.3.zarr"
+    assert recipe.task_options(varied) == {"start_posture": 0.3}
+    with pytest.raises(ValueError, match=r"trained with task_options=\{\}, but this run asks"):
+        recipe.run_cell(varied, "main", variant, task, cell_overrides, 0, tmp_path / "out")
     # image mode reads no joint angle as state: the components' "no graph, no kinematics" is
     # the main suite's DP-EE there (one training), and a cell of its own in low-dim mode
     dp_ee = dict(recipe.SUITES["main"])["dp_ee"]
