@@ -20,7 +20,7 @@ joint_target: label    # the kinematic targets: IK of each command (label) or jo
 anchor_last: false     # train on each demo's final state too (TrainSettings.anchor_last)
 start_weight: 1.0      # draw episode-start windows so many times as often (TrainSettings.start_weight)
 task_options: {}       # every task's options for demonstrations and evaluations alike, e.g.
-                       # {start_posture:0.3} (varied start postures); a store of their own
+                       # +task_options.start_posture=0.3 (varied starts); a store of their own
 model: {}              # KStarConfig overrides for every cell (the variant's own win), e.g.
                        # +model.vision.encoder=keypoints; part of what a reused cell must match
 progress: false
