@@ -28,12 +28,11 @@ import argparse
 import numpy as np
 import torch
 
-from kstar_rl.checkpoints import checkpoint_stores
+from kstar_rl.checkpoints import checkpoint_stores, load_checkpoint, load_policy
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.keys import DEPTH, POINTS, RGB
 from kstar_rl.modules.action_codec import ENV_ARM_DIM
 from kstar_rl.robots import make_robot
-from kstar_rl.training import load_checkpoint, load_policy
 from kstar_rl.transforms import InstructionFeatures
 
 

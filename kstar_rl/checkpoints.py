@@ -1,77 +1,105 @@
-"""Checkpoints: writing them atomically, reading them on any device, and the policy they hold.
+"""Checkpoints: their schema, written and read here only, and the policy they hold.
 
 A checkpoint is a plain dict of tensors, numbers and strings (``torch.load(...,
 weights_only=True)`` reads it): the model's config and statistics as JSON, the weights and
 their EMA, the optimiser and schedule, the step, the RNG streams, the stores it was trained on
 and, with language on, the text feature of every instruction it saw (``instructions``), so
-that evaluation needs no text model. Tensors are saved from whatever device trained them and
-always loaded onto the CPU first; `load_policy` then moves the policy where it is asked.
+that evaluation needs no text model. `TrainingState` is that schema as Python values; the
+training loop fills one to save (`write_training_state`) and reads one to resume
+(`read_training_state`). Tensors are saved from whatever device trained them and always
+loaded onto the CPU first; `load_policy` then moves the policy where it is asked, and reads
+pretrained folders (`kstar_rl.modules.pretrained`) too; `export_pretrained` writes one.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import pickle
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
 
-from kstar_rl.data.statistics import as_tensors
+from kstar_rl.data import ZarrStorage
+from kstar_rl.data.statistics import as_lists, as_tensors
 from kstar_rl.devices import resolve_device
-from kstar_rl.modules import KStarConfig, VisionConfig
-from kstar_rl.modules.baselines import DiffusionPolicyConfig, DPVisionConfig
-from kstar_rl.modules.policies import build_policy, policy_name
+from kstar_rl.modules.policies import build_policy, config_from_dict, policy
+from kstar_rl.modules.pretrained import pretrained_config, resolve_pretrained
 
 CHECKPOINT_FORMAT = 1
 
 
-VISION_CONFIGS = {KStarConfig: VisionConfig, DiffusionPolicyConfig: DPVisionConfig}
-CONFIGS = {"kstar": KStarConfig, "dp": DiffusionPolicyConfig}
+@dataclass
+class TrainingState:
+    """Everything a training checkpoint holds, as Python values."""
 
+    config: object  # the policy's config (`KStarConfig` or a baseline's)
+    statistics: dict  # key -> stat -> tensor (the normaliser's)
+    stores: list[str]
+    model: dict  # the weights
+    ema: dict  # their exponential moving average
+    ema_count: int
+    optimizer: dict
+    schedule: dict
+    step: int
+    rng: torch.Tensor  # this process's CPU stream (rank 0's under data parallelism)
+    losses: list = field(default_factory=list)  # (step, loss)
+    evaluations: list = field(default_factory=list)  # (step, success rate)
+    validation_losses: list = field(default_factory=list)  # (step, diffusion, kinematic)
+    best_success: float = -1.0
+    instructions: dict = field(default_factory=dict)  # instruction -> text feature (tensor)
+    rng_by_rank: list | None = None  # every rank's CPU stream (data parallelism)
+    cuda_rng: torch.Tensor | None = None
 
-def config_to_dict(config: KStarConfig | DiffusionPolicyConfig) -> dict:
-    """JSON-ready values of a policy config, with the policy's name (``"policy"``)."""
-    out = dataclasses.asdict(config)
-    out["vision"]["cameras"] = list(out["vision"]["cameras"])
-    out["vision"]["zoom"] = dict(out["vision"]["zoom"])
-    out["policy"] = policy_name(config)
-    return out
+    def to_checkpoint(self) -> dict:
+        """The checkpoint's dict (this module's schema, format `CHECKPOINT_FORMAT`)."""
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": json.dumps(self.config.to_dict()),
+            "statistics": json.dumps(as_lists(self.statistics)),
+            "store": self.stores[0],
+            "stores": json.dumps(self.stores),
+            "instructions": json.dumps({k: v.tolist() for k, v in self.instructions.items()}),
+            "model": self.model,
+            "ema": self.ema,
+            "ema_count": int(self.ema_count),
+            "optimizer": self.optimizer,
+            "schedule": self.schedule,
+            "step": int(self.step),
+            "losses": json.dumps(self.losses),
+            "evaluations": json.dumps(self.evaluations),
+            "validation_losses": json.dumps(self.validation_losses),
+            "best_success": float(self.best_success),
+            "rng": self.rng,
+            **({"rng_by_rank": self.rng_by_rank} if self.rng_by_rank is not None else {}),
+            **({"cuda_rng": self.cuda_rng} if self.cuda_rng is not None else {}),
+        }
 
-
-def config_from_dict(values: dict, strict: bool = False) -> KStarConfig | DiffusionPolicyConfig:
-    """The config of a checkpoint (KStar's when it names no policy); fields it predates take
-    their defaults, except that low-dim KStar policies trained before ``object_poses`` existed
-    did read the object poses, and training values once kept in the model config are ignored.
-    ``strict``: a key the config does not have is refused by name (a hand-edited typo)."""
-    values = dict(values)
-    name = values.pop("policy", "kstar")
-    if name not in CONFIGS:
-        raise ValueError(f"the config names policy {name!r}; known: {sorted(CONFIGS)}")
-    config_class = CONFIGS[name]
-    vision_class = VISION_CONFIGS[config_class]
-    vision = dict(values.pop("vision"))
-    vision["cameras"] = tuple(vision["cameras"])
-    if config_class is KStarConfig:
-        values.setdefault("object_poses", values.get("observation_mode") == "low_dim")
-    known = {f.name for f in dataclasses.fields(config_class)}
-    known_vision = {f.name for f in dataclasses.fields(vision_class)}
-    unknown = sorted(set(values) - known) + sorted(
-        f"vision.{k}" for k in set(vision) - known_vision
-    )
-    if strict and unknown:
-        raise ValueError(
-            f"the {config_class.__name__} holds no {', '.join(map(repr, unknown))}; its fields "
-            f"are {sorted(known)}"
+    @classmethod
+    def from_checkpoint(cls, state: dict) -> TrainingState:
+        """A checkpoint's dict (`load_checkpoint`) as values; keys older checkpoints lack
+        take their defaults."""
+        return cls(
+            config=config_from_dict(json.loads(state["config"])),
+            statistics=as_tensors(json.loads(state["statistics"])),
+            stores=checkpoint_stores(state),
+            model=state["model"],
+            ema=state["ema"],
+            ema_count=int(state["ema_count"]),
+            optimizer=state["optimizer"],
+            schedule=state["schedule"],
+            step=int(state["step"]),
+            rng=state["rng"],
+            losses=[tuple(x) for x in json.loads(state["losses"])],
+            evaluations=[tuple(x) for x in json.loads(state["evaluations"])],
+            validation_losses=[tuple(x) for x in json.loads(state.get("validation_losses", "[]"))],
+            best_success=float(state.get("best_success", -1.0)),
+            instructions={
+                k: torch.tensor(v) for k, v in json.loads(state.get("instructions", "{}")).items()
+            },
+            rng_by_rank=state.get("rng_by_rank"),
+            cuda_rng=state.get("cuda_rng"),
         )
-    vision = {k: v for k, v in vision.items() if k in known_vision}
-    return config_class(
-        vision=vision_class(**vision), **{k: v for k, v in values.items() if k in known}
-    )
-
-
-def statistics_to_lists(statistics: dict) -> dict:
-    return {k: {n: v.tolist() for n, v in s.items()} for k, s in statistics.items()}
 
 
 def save_checkpoint(path: str | Path, state: dict) -> None:
@@ -81,6 +109,10 @@ def save_checkpoint(path: str | Path, state: dict) -> None:
     partial = path.with_suffix(".partial")
     torch.save(state, partial)
     partial.replace(path)
+
+
+def write_training_state(path: str | Path, state: TrainingState) -> None:
+    save_checkpoint(path, state.to_checkpoint())
 
 
 def load_checkpoint(path: str | Path) -> dict:
@@ -104,6 +136,10 @@ def load_checkpoint(path: str | Path) -> dict:
     return state
 
 
+def read_training_state(path: str | Path) -> TrainingState:
+    return TrainingState.from_checkpoint(load_checkpoint(path))
+
+
 def checkpoint_stores(state: dict) -> list[str]:
     """The stores a checkpoint was trained on (one, or several for multi-task training)."""
     if "stores" in state:
@@ -115,24 +151,33 @@ def load_policy(path: str | Path, use_ema: bool = True, device: str = "cpu"):
     """The (EMA) policy of a checkpoint (a `KStarDiffuser` or a baseline) in eval mode on
     ``device`` ("auto", "cpu", "cuda:1"), with the instruction features it was trained with
     (no text model needed for them).
-    ``path`` may also be a pretrained folder or a Hub repository id (`kstar_rl.pretrained`;
-    it holds one set of weights, so ``use_ema`` does not apply)."""
+    ``path`` may also be a pretrained folder or a Hub repository id (of any policy; it holds
+    one set of weights, so ``use_ema`` does not apply)."""
     if Path(path).suffix == ".pt" and not Path(path).is_file():
         raise FileNotFoundError(f"no checkpoint at {str(path)!r}")
     if not Path(path).is_file():
-        from kstar_rl.pretrained import load_pretrained  # that module builds on this one
-
-        return load_pretrained(path, device)
-    state = load_checkpoint(path)
-    config = config_from_dict(json.loads(state["config"]))
-    instructions = json.loads(state.get("instructions", "{}"))
+        folder = resolve_pretrained(path)
+        name = pretrained_config(folder)["model"].get("policy", "kstar")
+        return policy(name).network.from_pretrained(folder, device)
+    state = read_training_state(path)
     model = build_policy(
-        config,
-        statistics=as_tensors(json.loads(state["statistics"])),
-        instruction_cache={k: torch.tensor(v) for k, v in instructions.items()}
-        if config.use_language
-        else None,
+        state.config,
+        statistics=state.statistics,
+        instruction_cache=state.instructions if state.config.use_language else None,
     )
-    weights = state["ema"] if use_ema else state["model"]
-    model.load_state_dict(weights)
+    model.load_state_dict(state.ema if use_ema else state.model)
     return model.to(resolve_device(device)).eval()
+
+
+def export_pretrained(
+    checkpoint: str | Path,
+    directory: str | Path,
+    use_ema: bool = True,
+    push_to_hub: str | None = None,
+) -> Path:
+    """A training checkpoint's policy (its EMA weights by default) as a pretrained folder,
+    with the tasks of its training stores (those still on disk)."""
+    stores = checkpoint_stores(load_checkpoint(checkpoint))
+    tasks = [ZarrStorage(s).attributes["task"] for s in stores if Path(s).exists()]
+    model = load_policy(checkpoint, use_ema=use_ema)
+    return model.save_pretrained(directory, push_to_hub, tasks=list(dict.fromkeys(tasks)))

@@ -27,9 +27,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from kstar_rl.checkpoints import load_policy
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate
-from kstar_rl.training import TrainSettings, load_policy, train
+from kstar_rl.training import TrainSettings, train
 
 TASK = "lift_ball"
 

@@ -27,12 +27,12 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from tqdm import tqdm
 
-from kstar_rl.checkpoints import checkpoint_stores
+from kstar_rl.checkpoints import checkpoint_stores, load_checkpoint, load_policy
 from kstar_rl.data import ZarrStorage
 from kstar_rl.envs.tasks import TASKS
 from kstar_rl.evaluation import BACKENDS, COLLECTORS, evaluate
 from kstar_rl.modules.config import SAMPLERS
-from kstar_rl.pretrained import is_pretrained_folder, pretrained_tasks
+from kstar_rl.modules.pretrained import is_pretrained_folder, pretrained_tasks
 from kstar_rl.recipe_settings import (
     COUNT,
     FLAG,
@@ -42,7 +42,6 @@ from kstar_rl.recipe_settings import (
     check_settings,
     exits_on_bad_settings,
 )
-from kstar_rl.training import load_checkpoint, load_policy
 
 SETTINGS = {
     "imports": IMPORTS,

@@ -59,6 +59,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from kstar_rl.checkpoints import load_policy
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import COLLECTED_BY, CollectionConfig, collect
 from kstar_rl.data.fingerprint import store_fingerprint
@@ -74,7 +75,7 @@ from kstar_rl.recipe_settings import (
     check_settings,
     exits_on_bad_settings,
 )
-from kstar_rl.training import PRESETS, TrainSettings, load_policy, train
+from kstar_rl.training import PRESETS, TrainSettings, train
 from kstar_rl.training.settings import preset_config
 
 # Hydra sends it to the console and to <out_dir>/reproduce.log, a line at a time

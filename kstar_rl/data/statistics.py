@@ -59,6 +59,11 @@ def as_tensors(stats: dict[str, dict[str, list]]) -> dict[str, dict[str, torch.T
     }
 
 
+def as_lists(stats: dict[str, dict[str, torch.Tensor]]) -> dict[str, dict[str, list]]:
+    """Tensors (or arrays) as nested lists, for JSON: the inverse of `as_tensors`."""
+    return {key: {name: v.tolist() for name, v in s.items()} for key, s in stats.items()}
+
+
 def merge_statistics(
     statistics: list[dict[str, dict[str, torch.Tensor]]], frames: list[int]
 ) -> dict[str, dict[str, torch.Tensor]]:

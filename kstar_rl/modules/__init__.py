@@ -17,17 +17,6 @@ __all__ = [
     "KStarDiffuserLoss",
     "TextEncoder",
     "VisionConfig",
-    "load_policy",
     "make_ema",
     "register_graph_convolution",
 ]
-
-
-def __getattr__(name: str):
-    """``load_policy`` (a checkpoint, a pretrained folder or a Hub id -> `KStarDiffuser`) lives
-    in `kstar_rl.checkpoints`, which builds on this package; it is looked up on first use."""
-    if name == "load_policy":
-        from kstar_rl.checkpoints import load_policy
-
-        return load_policy
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

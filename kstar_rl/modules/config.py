@@ -9,12 +9,14 @@ end-effector keyframes (no graph, no kinematic module, no joint angles at all);
 parts off, its state encoder still reading the joints in low-dim mode).
 The training values of each preset (Table D for the paper) live with the training settings
 (`kstar_rl.training.PRESETS`), not here. `KStarConfig.observation` is what the policy reads.
+`to_dict` / `from_dict` are its JSON form, as checkpoints and pretrained folders keep it.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from kstar_rl.envs.cameras import zoom_pairs
 from kstar_rl.envs.scene import CAMERAS
@@ -62,6 +64,46 @@ def check_policy_config(config, **choices) -> None:
         raise ValueError(
             f"history must be >= 0 and chunk >= 1, got {config.history}, {config.chunk}"
         )
+
+
+def config_as_dict(config) -> dict:
+    """JSON-ready values of a policy config (KStar's or a baseline's), with its policy's name
+    (``"policy"``) so that a reader knows which config class to build."""
+    out = dataclasses.asdict(config)
+    out["vision"]["cameras"] = list(out["vision"]["cameras"])
+    out["vision"]["zoom"] = dict(out["vision"]["zoom"])
+    out["policy"] = type(config).policy_name
+    return out
+
+
+def config_from_values(config_class: type, vision_class: type, values: dict, strict: bool):
+    """``config_class`` from its JSON form (`config_as_dict`); fields it predates take their
+    defaults and keys it no longer has are dropped (training values once kept in the model
+    config). ``strict``: such a key is refused by name instead (a hand-edited typo); a form
+    naming another policy is always refused."""
+    values = dict(values)
+    name = values.pop("policy", config_class.policy_name)
+    if name != config_class.policy_name:
+        raise ValueError(
+            f"the config is policy {name!r}'s, not {config_class.policy_name!r} "
+            f"({config_class.__name__})"
+        )
+    vision = dict(values.pop("vision"))
+    vision["cameras"] = tuple(vision["cameras"])
+    known = {f.name for f in dataclasses.fields(config_class)}
+    known_vision = {f.name for f in dataclasses.fields(vision_class)}
+    unknown = sorted(set(values) - known) + sorted(
+        f"vision.{k}" for k in set(vision) - known_vision
+    )
+    if strict and unknown:
+        raise ValueError(
+            f"the {config_class.__name__} holds no {', '.join(map(repr, unknown))}; its fields "
+            f"are {sorted(known)}"
+        )
+    vision = {k: v for k, v in vision.items() if k in known_vision}
+    return config_class(
+        vision=vision_class(**vision), **{k: v for k, v in values.items() if k in known}
+    )
 
 
 @dataclass(frozen=True)
@@ -113,6 +155,8 @@ class VisionConfig:
 
 @dataclass(frozen=True)
 class KStarConfig:
+    policy_name: ClassVar[str] = "kstar"  # its name in `kstar_rl.modules.policies.POLICIES`
+
     robot: str = "panda"
     observation_mode: str = "image"
     history: int = 2  # n: previous keyframe observations
@@ -180,6 +224,19 @@ class KStarConfig:
             raise ValueError(
                 f"inference_steps must be in [1, {self.train_steps}], got {self.inference_steps}"
             )
+
+    def to_dict(self) -> dict:
+        """JSON-ready values, with the policy's name (``"policy": "kstar"``)."""
+        return config_as_dict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict, strict: bool = False) -> KStarConfig:
+        """The config of `to_dict`'s form (`config_from_values`: older forms read with the
+        defaults of what they predate). Low-dim policies saved before ``object_poses`` existed
+        did read the object poses."""
+        values = dict(values)
+        values.setdefault("object_poses", values.get("observation_mode") == "low_dim")
+        return config_from_values(cls, VisionConfig, values, strict)
 
     def replace(self, **changes) -> KStarConfig:
         return dataclasses.replace(self, **changes)

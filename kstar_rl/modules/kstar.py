@@ -46,6 +46,7 @@ from kstar_rl.modules.diffusion import ChunkDiffusion, compiled_ddim_step
 from kstar_rl.modules.fusion import FiLMFusion
 from kstar_rl.modules.graph_encoder import GraphEncoder
 from kstar_rl.modules.kinematic_head import KinematicHead
+from kstar_rl.modules.pretrained import PretrainedPolicy
 from kstar_rl.modules.state import StateEncoder
 from kstar_rl.modules.text import TextEncoder
 from kstar_rl.modules.vision import vision_encoder
@@ -151,7 +152,7 @@ def masked_mean(squared: torch.Tensor, valid: torch.Tensor, reduction: str) -> t
     return per_sample if reduction == "none" else per_sample.sum()
 
 
-class KStarDiffuser(nn.Module):
+class KStarDiffuser(nn.Module, PretrainedPolicy):
     """The KStar Diffuser network.
 
     Args:
@@ -163,7 +164,11 @@ class KStarDiffuser(nn.Module):
         instruction: the task instruction whose feature is used when a batch has none.
         instruction_cache: instruction -> feature computed before (a checkpoint's): with it no
             text model is loaded until an instruction outside it is asked for.
+
+    ``save_pretrained`` / ``from_pretrained`` (`PretrainedPolicy`) share it as a folder.
     """
+
+    config_class = KStarConfig
 
     def __init__(
         self,
@@ -287,20 +292,6 @@ class KStarDiffuser(nn.Module):
             )
         object.__setattr__(self, "text_encoder", text)
         return text
-
-    def save_pretrained(self, directory, push_to_hub: str | None = None):
-        """This policy as a shareable folder (config, safetensors weights, statistics, cached
-        instruction features); see `kstar_rl.pretrained`."""
-        from kstar_rl.pretrained import save_pretrained  # built on this module
-
-        return save_pretrained(self, directory, push_to_hub)
-
-    @classmethod
-    def from_pretrained(cls, source, device: str = "cpu") -> KStarDiffuser:
-        """A policy from a folder written by `save_pretrained`, or a Hub repository id."""
-        from kstar_rl.pretrained import load_pretrained  # built on this module
-
-        return load_pretrained(source, device)
 
     def instruction_feature(self, instruction: str) -> torch.Tensor:
         """The frozen CLIP feature ``[text_dim]`` of ``instruction``: computed once, then read

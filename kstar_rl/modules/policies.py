@@ -52,6 +52,15 @@ def policy_name(config) -> str:
     raise TypeError(f"{type(config).__name__} is not the config of a known policy")
 
 
+def config_from_dict(values: dict, strict: bool = False):
+    """The config of a saved policy, of the class its ``"policy"`` names (KStar's when it names
+    none: checkpoints written before baselines existed)."""
+    name = values.get("policy", "kstar")
+    if name not in POLICIES:
+        raise ValueError(f"the config names policy {name!r}; known: {sorted(POLICIES)}")
+    return POLICIES[name].config.from_dict(values, strict=strict)
+
+
 def build_policy(config, statistics: dict | None = None, **kwargs) -> nn.Module:
     """The network of ``config``'s policy."""
     return POLICIES[policy_name(config)].network(config, statistics=statistics, **kwargs)

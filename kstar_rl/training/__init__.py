@@ -1,19 +1,24 @@
-"""Offline training: settings and presets, the loop, and (re-exported) checkpoint loading."""
+"""Offline training: settings and presets, the loop and its runs (checkpoints and loading a
+policy: `kstar_rl.checkpoints`)."""
 
-from kstar_rl.checkpoints import load_checkpoint, load_policy
-from kstar_rl.training.loop import Run, build_run, restore, save, train, train_step
+from kstar_rl.training.loop import (
+    TrainingRun,
+    build_run,
+    restore_run,
+    save_run,
+    train,
+    train_step,
+)
 from kstar_rl.training.settings import PRESETS, Preset, TrainSettings
 
 __all__ = [
     "PRESETS",
     "Preset",
-    "Run",
     "TrainSettings",
+    "TrainingRun",
     "build_run",
-    "load_checkpoint",
-    "load_policy",
-    "restore",
-    "save",
+    "restore_run",
+    "save_run",
     "train",
     "train_step",
 ]

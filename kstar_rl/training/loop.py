@@ -3,8 +3,8 @@
 `train(settings)` is the loop behind ``recipes/train.py``, in four pieces: `build_run` (stores,
 replay buffer of keyframe windows, the policy's loss (`KStarDiffuserLoss` or a baseline's),
 AdamW with a cosine schedule and warmup, EMA of the weights, all on the settings' device),
-`restore` (a checkpoint's weights, EMA, optimiser, schedule, step and RNG streams), `train_step`
-(one update, optionally under bf16 autocast) and `save` (a checkpoint). Resuming continues the
+`restore_run` (a checkpoint's weights, EMA, optimiser, schedule, step and RNG streams), `train_step`
+(one update, optionally under bf16 autocast) and `save_run` (a checkpoint). Resuming continues the
 loss curve exactly as without the interruption (tests/recipes/test_train_eval.py). Before the
 first step every store is checked against what the policy observes
 (`PolicyObservation.check_store`).
@@ -28,13 +28,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torchrl.record.loggers import Logger
 from tqdm import tqdm
 
-from kstar_rl.checkpoints import (
-    CHECKPOINT_FORMAT,
-    config_to_dict,
-    load_checkpoint,
-    save_checkpoint,
-    statistics_to_lists,
-)
+from kstar_rl.checkpoints import TrainingState, read_training_state, write_training_state
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.data.mixed import MixedReplayBuffer
 from kstar_rl.data.statistics import merge_statistics
@@ -50,7 +44,6 @@ from kstar_rl.evaluation import evaluate
 from kstar_rl.keys import ACTION, ACTION_IS_PAD, HISTORY_IS_PAD, OBJECT_STATE, TARGET_JOINT_POS
 from kstar_rl.modules import KStarConfig, KStarDiffuser, make_ema
 from kstar_rl.modules.policies import build_policy, loss_for
-from kstar_rl.pretrained import save_pretrained
 from kstar_rl.training.settings import TrainSettings
 from kstar_rl.training.trackers import log_video_file, make_logger
 from kstar_rl.transforms import InstructionFeatures
@@ -62,7 +55,7 @@ COMPILED_BLOCKS = ("state_encoder", "vision", "fusion", "graph_encoder", "denois
 
 
 @dataclass
-class Run:
+class TrainingRun:
     """Everything one training run holds between steps."""
 
     settings: TrainSettings
@@ -109,7 +102,7 @@ def batch_keys(config: KStarConfig) -> list:
     ]
 
 
-def build_run(settings: TrainSettings) -> Run:
+def build_run(settings: TrainSettings) -> TrainingRun:
     """Stores checked against the policy, model, optimiser, EMA and batches, on the device."""
     device = resolve_device(settings.device)
     context = init_distributed(device)
@@ -186,7 +179,7 @@ def build_run(settings: TrainSettings) -> Run:
         ]
         return MixedReplayBuffer(made, settings.batch_size, batch_keys(config))
 
-    run = Run(
+    run = TrainingRun(
         settings, context, device, out, stores, tasks, config, statistics, model, trainer,
         ema, optimizer, schedule, buffers("train"),
     )  # fmt: skip
@@ -211,7 +204,7 @@ def validation_split(storage: ZarrStorage, count: int) -> tuple[int, ...]:
 
 
 @torch.no_grad()
-def validation_losses(run: Run) -> tuple[float, float]:
+def validation_losses(run: TrainingRun) -> tuple[float, float]:
     """The training loss terms on the fixed held-out batch, with fixed diffusion noise."""
     generator = torch.Generator(run.device).manual_seed(run.settings.seed)
     devices = [run.device] if run.device.type == "cuda" else []
@@ -224,32 +217,32 @@ def validation_losses(run: Run) -> tuple[float, float]:
     return losses["loss_diffusion"].item(), losses["loss_kinematic"].item()
 
 
-def restore(run: Run, path: str | Path) -> None:
+def restore_run(run: TrainingRun, path: str | Path) -> None:
     """Continue ``run`` from a checkpoint, exactly (weights, EMA, optimiser, schedule, step,
     losses, evaluations and this rank's RNG streams)."""
-    state = load_checkpoint(path)
-    run.model.load_state_dict(state["model"])
-    run.ema.module.load_state_dict(state["ema"])
-    run.ema.n_averaged.fill_(int(state["ema_count"]))
-    run.optimizer.load_state_dict(state["optimizer"])  # moves its state to the params' device
-    run.schedule.load_state_dict(state["schedule"])
-    run.step = int(state["step"])
-    run.losses = [tuple(x) for x in json.loads(state["losses"])]
-    run.evaluations = [tuple(x) for x in json.loads(state["evaluations"])]
-    run.validation_losses = [tuple(x) for x in json.loads(state.get("validation_losses", "[]"))]
-    run.best_success = float(state.get("best_success", -1.0))
-    ranks = state.get("rng_by_rank", [state["rng"]])
+    state = read_training_state(path)
+    run.model.load_state_dict(state.model)
+    run.ema.module.load_state_dict(state.ema)
+    run.ema.n_averaged.fill_(state.ema_count)
+    run.optimizer.load_state_dict(state.optimizer)  # moves its state to the params' device
+    run.schedule.load_state_dict(state.schedule)
+    run.step = state.step
+    run.losses = state.losses
+    run.evaluations = state.evaluations
+    run.validation_losses = state.validation_losses
+    run.best_success = state.best_success
+    ranks = state.rng_by_rank or [state.rng]
     if len(ranks) != run.context.world_size:
         raise ValueError(
             f"{path} was written by {len(ranks)} rank(s), resuming with "
             f"{run.context.world_size}: the sampling streams cannot continue exactly"
         )
     torch.set_rng_state(ranks[run.context.rank])
-    if run.device.type == "cuda" and "cuda_rng" in state:
-        torch.cuda.set_rng_state(state["cuda_rng"], run.device)
+    if run.device.type == "cuda" and state.cuda_rng is not None:
+        torch.cuda.set_rng_state(state.cuda_rng, run.device)
 
 
-def train_step(run: Run, batches: TensorDictBase | list[TensorDictBase]) -> dict:
+def train_step(run: TrainingRun, batches: TensorDictBase | list[TensorDictBase]) -> dict:
     """One optimiser update on ``batches``: a batch, or the micro-batches of a gradient
     accumulation (each loss divided by their count: the update of their mean; data-parallel
     gradients are averaged over the ranks once, on the last); returns the mean loss terms."""
@@ -281,7 +274,7 @@ def train_step(run: Run, batches: TensorDictBase | list[TensorDictBase]) -> dict
     return {k: torch.stack([t[k].detach() for t in terms]).mean(0) for k in LOGGED}
 
 
-def save(run: Run, name: str) -> Path:
+def save_run(run: TrainingRun, name: str) -> Path:
     """Write ``out_dir/name``. Collective (every rank calls it); rank 0 writes."""
     path = run.out / name
     rng_by_rank = gather_objects(torch.get_rng_state(), run.context)
@@ -291,35 +284,26 @@ def save(run: Run, name: str) -> Path:
     if not run.context.is_main:
         return path
     cpu = lambda weights: {k: v.detach().cpu() for k, v in weights.items()}  # noqa: E731
-    instructions = {k: v.tolist() for k, v in run.model.instruction_cache.items()}
-    save_checkpoint(
-        path,
-        {
-            "format": CHECKPOINT_FORMAT,
-            "config": json.dumps(config_to_dict(run.config)),
-            "statistics": json.dumps(statistics_to_lists(run.statistics)),
-            "store": run.settings.stores[0],
-            "stores": json.dumps(run.settings.stores),
-            "instructions": json.dumps(instructions),
-            "model": cpu(run.model.state_dict()),
-            "ema": cpu(_ema_weights(run.ema)),
-            "ema_count": int(run.ema.n_averaged),
-            "optimizer": run.optimizer.state_dict(),
-            "schedule": run.schedule.state_dict(),
-            "step": run.step,
-            "losses": json.dumps(run.losses),
-            "evaluations": json.dumps(run.evaluations),
-            "validation_losses": json.dumps(run.validation_losses),
-            "best_success": run.best_success,
-            "rng": torch.get_rng_state(),
-            **({"rng_by_rank": rng_by_rank} if run.context.enabled else {}),
-            **(
-                {"cuda_rng": torch.cuda.get_rng_state(run.device)}
-                if run.device.type == "cuda"
-                else {}
-            ),
-        },
+    state = TrainingState(
+        config=run.config,
+        statistics=run.statistics,
+        stores=list(run.settings.stores),
+        instructions=dict(run.model.instruction_cache),
+        model=cpu(run.model.state_dict()),
+        ema=cpu(_ema_weights(run.ema)),
+        ema_count=int(run.ema.n_averaged),
+        optimizer=run.optimizer.state_dict(),
+        schedule=run.schedule.state_dict(),
+        step=run.step,
+        losses=run.losses,
+        evaluations=run.evaluations,
+        validation_losses=run.validation_losses,
+        best_success=run.best_success,
+        rng=torch.get_rng_state(),
+        rng_by_rank=rng_by_rank if run.context.enabled else None,
+        cuda_rng=torch.cuda.get_rng_state(run.device) if run.device.type == "cuda" else None,
     )
+    write_training_state(path, state)
     return path
 
 
@@ -329,7 +313,7 @@ def _ema_weights(ema) -> dict:
     }
 
 
-def evaluate_run(run: Run, logger: Logger | None = None) -> tuple[float, dict[str, float]]:
+def evaluate_run(run: TrainingRun, logger: Logger | None = None) -> tuple[float, dict[str, float]]:
     """The EMA policy on every training task (seeded noise: the training RNG is untouched);
     returns the mean success rate over the tasks and the rate of each. The reports and the
     first ``eval_videos`` episodes' videos go to ``<out_dir>/eval/step<step>/``, and the
@@ -374,7 +358,7 @@ def train(settings: TrainSettings) -> dict:
     if resume == "latest":
         resume = str(run.out / "latest.pt") if (run.out / "latest.pt").exists() else None
     if resume:
-        restore(run, resume)
+        restore_run(run, resume)
     context = run.context
     logger = make_logger(settings.logger, run.out / "logs", "train") if context.is_main else None
     started = time.perf_counter()
@@ -421,12 +405,12 @@ def train(settings: TrainSettings) -> dict:
                     run.best_success, improved = mean, 1.0
             # every rank learns whether rank 0's evaluation improved: saving is collective
             if mean_over_ranks(torch.tensor([improved]), context).item() > 0:
-                save(run, "best.pt")
+                save_run(run, "best.pt")
         if step % settings.checkpoint_every == 0:
-            save(run, "latest.pt")
+            save_run(run, "latest.pt")
     bar.close()
     result = {
-        "checkpoint": str(save(run, "latest.pt")),
+        "checkpoint": str(save_run(run, "latest.pt")),
         "losses": run.losses,
         "evaluations": run.evaluations,
         "validation_losses": run.validation_losses,
@@ -439,13 +423,13 @@ def train(settings: TrainSettings) -> dict:
     }
     if run.step < settings.steps:  # stopped early: resume with resume="latest"
         return result
-    result["checkpoint"] = str(save(run, "final.pt"))
-    if context.is_main:  # the EMA policy alone, to share (`kstar_rl.pretrained`)
-        shared = save_pretrained(run.ema.module, run.out / "pretrained", tasks=run.tasks)
+    result["checkpoint"] = str(save_run(run, "final.pt"))
+    if context.is_main:  # the EMA policy alone, to share (`kstar_rl.modules.pretrained`)
+        shared = run.ema.module.save_pretrained(run.out / "pretrained", tasks=run.tasks)
         result["pretrained"] = str(shared)
         (run.out / "config.json").write_text(
             json.dumps(
-                {"settings": dataclasses.asdict(settings), "model": config_to_dict(run.config)},
+                {"settings": dataclasses.asdict(settings), "model": run.config.to_dict()},
                 indent=1,
             )
         )

@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 import torch
 
+from kstar_rl.checkpoints import load_checkpoint
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
-from kstar_rl.training import TrainSettings, load_checkpoint, train
+from kstar_rl.training import TrainSettings, train
 
 moto_server = pytest.importorskip("moto.server")
 s3fs = pytest.importorskip("s3fs")

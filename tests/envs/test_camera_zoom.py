@@ -9,7 +9,6 @@ import json
 import numpy as np
 import pytest
 
-from kstar_rl.checkpoints import config_from_dict, config_to_dict
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs import BimanualEnv, CameraConfig
@@ -44,8 +43,8 @@ def test_zoom_is_checked_and_carried_from_config_to_store(tmp_path):
     vision = VisionConfig(cameras=("overhead",), image_size=16, zoom={"overhead": 2})
     assert vision.zoom == (("overhead", 2.0),)
     policy = KStarConfig.image_cpu(vision=vision)
-    saved = json.loads(json.dumps(config_to_dict(policy)))  # as a checkpoint keeps it
-    assert config_from_dict(saved) == policy
+    saved = json.loads(json.dumps(policy.to_dict()))  # as a checkpoint keeps it
+    assert KStarConfig.from_dict(saved) == policy
     observation = policy.observation
     assert observation.camera_config().zoom == (("overhead", 2.0),)
     config = CollectionConfig.for_policy("lift_ball", 1, observation)

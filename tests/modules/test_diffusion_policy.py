@@ -10,7 +10,7 @@ import torch
 from tensordict import TensorDict
 from tiny_image import TINY_IMAGE_SIZE, tiny_image_settings
 
-from kstar_rl.checkpoints import config_from_dict, config_to_dict
+from kstar_rl.checkpoints import load_checkpoint, load_policy
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate
@@ -23,8 +23,8 @@ from kstar_rl.modules.baselines import (
 )
 from kstar_rl.modules.baselines.conditional_unet1d import ConditionalUnet1D
 from kstar_rl.modules.baselines.resnet_encoder import RgbEncoder
-from kstar_rl.pretrained import load_pretrained
-from kstar_rl.training import TrainSettings, load_checkpoint, load_policy, train
+from kstar_rl.modules.policies import config_from_dict
+from kstar_rl.training import TrainSettings, train
 
 TINY_UNET = {"down_dims": (32, 64), "step_embedding": 16, "n_groups": 8, "min_horizon": 4}
 POSE = torch.tensor([0.3, 0.3, 1.0, 0.0, 1.0, 0.0, 0.0])
@@ -156,9 +156,11 @@ def test_a_fitted_policy_samples_its_labels_as_env_keyframes():
 
 def test_config_round_trips_through_a_checkpoint_dict():
     config = DiffusionPolicyConfig.image_cpu(vision=DPVisionConfig(zoom={"front": 2.0}))
-    saved = json.loads(json.dumps(config_to_dict(config)))
+    saved = json.loads(json.dumps(config.to_dict()))
     assert saved["policy"] == "dp"
-    assert config_from_dict(saved) == config
+    assert config_from_dict(saved) == DiffusionPolicyConfig.from_dict(saved) == config
+    with pytest.raises(ValueError, match=r"the config is policy 'dp''s, not 'kstar'"):
+        KStarConfig.from_dict(saved)
 
 
 @pytest.fixture(scope="module")
@@ -186,7 +188,8 @@ def test_low_dim_dp_trains_saves_loads_and_evaluates_in_closed_loop(low_dim_stor
     assert json.loads(state["config"])["policy"] == "dp"
     model = load_policy(result["checkpoint"])
     assert isinstance(model, DiffusionPolicy)
-    folder = load_pretrained(result["pretrained"])
+    folder = DiffusionPolicy.from_pretrained(result["pretrained"])
+    assert isinstance(load_policy(result["pretrained"]), DiffusionPolicy)
     for a, b in zip(model.state_dict().values(), folder.state_dict().values(), strict=True):
         assert torch.equal(a, b)
     report = evaluate(model, "lift_ball", episodes=1, workers=1, out_dir=str(tmp_path / "eval"))

@@ -9,10 +9,9 @@ import torch
 from safetensors.torch import load_file
 from tiny_clip import TEXT_DIM
 
+from kstar_rl.checkpoints import load_policy
 from kstar_rl.modules import KStarConfig, KStarDiffuser
 from kstar_rl.modules.example_batch import policy_batch
-from kstar_rl.pretrained import load_pretrained
-from kstar_rl.training import load_policy
 
 SMALL = dict(denoiser_hidden=32, state_hidden=32, fusion_hidden=32, graph_hidden=8)
 
@@ -68,20 +67,20 @@ def test_cached_instruction_features_travel_without_the_text_model(tmp_path, tin
     moved = json.loads((folder / "config.json").read_text())
     moved["model"]["text_model"] = str(tmp_path / "no-such-text-model")
     (folder / "config.json").write_text(json.dumps(moved))
-    loaded = load_pretrained(folder)
+    loaded = KStarDiffuser.from_pretrained(folder)
     assert loaded.text_encoder is None
     torch.testing.assert_close(loaded.instruction_feature("Lift the ball."), feature)
 
 
 def test_what_is_not_a_pretrained_policy_is_refused_by_name(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"no pretrained policy at .*missing"):
-        load_pretrained(tmp_path / "missing")
+        KStarDiffuser.from_pretrained(tmp_path / "missing")
     with pytest.raises(FileNotFoundError, match=r"no checkpoint at .*final\.pt"):
         load_policy(tmp_path / "final.pt")  # a missing checkpoint is not looked up as a folder
     folder = KStarDiffuser(KStarConfig.cpu(**SMALL)).save_pretrained(tmp_path / "policy")
     (folder / "model.safetensors").unlink()
     with pytest.raises(FileNotFoundError, match=r"model\.safetensors is missing"):
-        load_pretrained(folder)
+        KStarDiffuser.from_pretrained(folder)
     config = json.loads((folder / "config.json").read_text())
     config["format"] = 99
     (folder / "config.json").write_text(json.dumps(config))
@@ -90,7 +89,7 @@ def test_what_is_not_a_pretrained_policy_is_refused_by_name(tmp_path):
         (tmp_path / "other" / "model.safetensors").read_bytes()
     )
     with pytest.raises(ValueError, match="format 99, expected 1"):
-        load_pretrained(folder)
+        KStarDiffuser.from_pretrained(folder)
 
 
 def test_an_unknown_key_in_a_hand_edited_config_is_refused_by_name(tmp_path):
@@ -100,7 +99,7 @@ def test_an_unknown_key_in_a_hand_edited_config_is_refused_by_name(tmp_path):
     config["model"]["vision"]["layer"] = 3
     (folder / "config.json").write_text(json.dumps(config))
     with pytest.raises(ValueError, match=r"holds no 'denoiser_hiden', 'vision\.layer'"):
-        load_pretrained(folder)
+        KStarDiffuser.from_pretrained(folder)
 
 
 def test_a_checkpoint_holding_python_objects_is_refused_in_the_librarys_words(tmp_path):

@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 import torch
 
+from kstar_rl.checkpoints import load_checkpoint, load_policy
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.distributed import DistributedContext, fingerprint, mean_over_ranks
-from kstar_rl.training import TrainSettings, load_checkpoint, load_policy, train
+from kstar_rl.training import TrainSettings, train
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -7,11 +7,12 @@ from __future__ import annotations
 import numpy as np
 from tiny_image import tiny_image_settings
 
+from kstar_rl.checkpoints import load_policy
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, VisionConfig
-from kstar_rl.training import load_policy, train
+from kstar_rl.training import train
 
 TASK = "aloha_transfer_cube"
 VISION = dict(image_size=16, patch_size=8, hidden=16, layers=1, heads=2, mlp=32, shift=2)

@@ -11,6 +11,7 @@ import torch
 from tiny_clip import TEXT_DIM
 from tiny_image import tiny_image_observation, tiny_image_settings
 
+from kstar_rl.checkpoints import load_checkpoint, load_policy
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.devices import resolve_device
@@ -18,7 +19,7 @@ from kstar_rl.envs.tasks import make_task
 from kstar_rl.evaluation import evaluate
 from kstar_rl.modules import KStarConfig, VisionConfig
 from kstar_rl.observation import ObservationMismatchError
-from kstar_rl.training import TrainSettings, load_checkpoint, load_policy, train
+from kstar_rl.training import TrainSettings, train
 
 SIZE = 16
 TINY_VISION = dict(image_size=SIZE, patch_size=8, hidden=16, layers=1, heads=2, mlp=32, shift=2)

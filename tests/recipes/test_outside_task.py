@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from touch_block import TouchBlock, register
 
+from kstar_rl.checkpoints import load_policy
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs import TASKS, BimanualEnv, env_id, register_task
@@ -21,7 +22,7 @@ from kstar_rl.envs.experts import EXPERTS, make_expert, rollout
 from kstar_rl.evaluation import evaluate
 from kstar_rl.plugins import IMPORTS_VARIABLE
 from kstar_rl.recipe_settings import SettingsError, check_settings
-from kstar_rl.training import TrainSettings, load_policy, train
+from kstar_rl.training import TrainSettings, train
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = {"denoiser_hidden": 32, "state_hidden": 32, "fusion_hidden": 32, "graph_hidden": 8,

@@ -12,21 +12,15 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from kstar_rl.checkpoints import load_checkpoint, load_policy
 from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import COLLECTED_BY, CollectionConfig, collect
 from kstar_rl.data.fingerprint import store_fingerprint
 from kstar_rl.evaluation import EvaluationReport, evaluate, wilson_interval
 from kstar_rl.modules import KStarDiffuser
-from kstar_rl.pretrained import pretrained_tasks
+from kstar_rl.modules.pretrained import pretrained_tasks
 from kstar_rl.provenance import code_commit
-from kstar_rl.training import (
-    TrainSettings,
-    build_run,
-    load_checkpoint,
-    load_policy,
-    train,
-    train_step,
-)
+from kstar_rl.training import TrainSettings, build_run, train, train_step
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = {

@@ -51,11 +51,12 @@ from kstar_rl.modules.kstar import (
     checked_action,
     default_bounds,
 )
+from kstar_rl.modules.pretrained import PretrainedPolicy
 from kstar_rl.robots import make_robot
 from kstar_rl.transforms import MinMaxNormalize
 
 
-class DiffusionPolicy(nn.Module):
+class DiffusionPolicy(nn.Module, PretrainedPolicy):
     """Diffusion Policy predicting KStar's end-effector keyframe chunk.
 
     Args:
@@ -64,7 +65,11 @@ class DiffusionPolicy(nn.Module):
             workspace bounds the inputs.
         instruction_cache: accepted for the loaders' sake; Diffusion Policy reads no language,
             so it must be empty.
+
+    ``save_pretrained`` / ``from_pretrained`` (`PretrainedPolicy`) share it as a folder.
     """
+
+    config_class = DiffusionPolicyConfig
 
     def __init__(
         self,

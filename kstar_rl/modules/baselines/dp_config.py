@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 from kstar_rl.envs.cameras import zoom_pairs
 from kstar_rl.keys import GRIPPER, OBJECT_STATE, TCP_POSE
@@ -25,6 +26,8 @@ from kstar_rl.modules.config import (
     PAPER_CAMERAS,
     PREDICTION_TYPES,
     check_policy_config,
+    config_as_dict,
+    config_from_values,
 )
 from kstar_rl.modules.diffusion import SCHEDULERS
 from kstar_rl.observation import PolicyObservation
@@ -62,6 +65,8 @@ class DPVisionConfig:
 
 @dataclass(frozen=True)
 class DiffusionPolicyConfig:
+    policy_name: ClassVar[str] = "dp"  # its name in `kstar_rl.modules.policies.POLICIES`
+
     robot: str = "panda"
     observation_mode: str = "image"
     history: int = 1  # Diffusion Policy's observation horizon of 2 frames (keyframes here)
@@ -113,6 +118,15 @@ class DiffusionPolicyConfig:
     use_graph = False
     use_kinematics = False
     image_history = True  # the image encoder reads every frame of the observation horizon
+
+    def to_dict(self) -> dict:
+        """JSON-ready values, with the policy's name (``"policy": "dp"``)."""
+        return config_as_dict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict, strict: bool = False) -> DiffusionPolicyConfig:
+        """The config of `to_dict`'s form (`config_from_values`)."""
+        return config_from_values(cls, DPVisionConfig, values, strict)
 
     def replace(self, **changes) -> DiffusionPolicyConfig:
         return dataclasses.replace(self, **changes)
