@@ -21,11 +21,11 @@ import numpy as np
 
 from kstar_rl.envs import TASKS
 from kstar_rl.envs.experts import make_expert, rollout
-from kstar_rl.envs.registration import make_task_env
+from kstar_rl.envs.registration import make_gym_env
 
 
 def run_task(task: str, seeds: list[int]) -> list[dict]:
-    env = make_task_env(task)
+    env = make_gym_env(task)
     expert = make_expert(env)
     rows = []
     for seed in seeds:

@@ -6,7 +6,7 @@ from kstar_rl.data.keyframes import KeyframeRule, discover_keyframes
 from kstar_rl.data.layout import FORMAT_VERSION, StoreError
 from kstar_rl.data.replay_buffer import keyframe_replay_buffer
 from kstar_rl.data.windows import KeyframeWindow, KeyframeWindowSampler
-from kstar_rl.data.zarr_storage import ZarrStorage, as_batch
+from kstar_rl.data.zarr_storage import ZarrStorage, already_batched
 
 __all__ = [
     "FORMAT_VERSION",
@@ -16,7 +16,7 @@ __all__ = [
     "KeyframeWindowSampler",
     "StoreError",
     "ZarrStorage",
-    "as_batch",
+    "already_batched",
     "discover_keyframes",
     "episode_frames",
     "keyframe_replay_buffer",

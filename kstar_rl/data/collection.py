@@ -21,7 +21,7 @@ from kstar_rl.data.zarr_storage import ZarrStorage
 from kstar_rl.envs.cameras import CameraConfig, recorded_zoom, zoom_pairs
 from kstar_rl.envs.controller import ControllerConfig
 from kstar_rl.envs.experts import make_expert, rollout
-from kstar_rl.envs.registration import make_task_env
+from kstar_rl.envs.registration import make_gym_env
 from kstar_rl.envs.tasks import check_task_options, make_task
 from kstar_rl.keys import SELF_COLLISION
 from kstar_rl.observation import PolicyObservation
@@ -103,7 +103,7 @@ def _record(config: CollectionConfig, seed: int) -> tuple[int, dict | None, str]
     """One expert rollout in a worker: (seed, frames or None, failure reason)."""
     try:
         if _WORKER_ENV.get("config") != config:
-            env = make_task_env(
+            env = make_gym_env(
                 config.task,
                 cameras=config.camera_config,
                 image_size=config.image_size,

@@ -14,7 +14,7 @@ from kstar_rl.data.windows import (
     KeyframeWindow,
     KeyframeWindowSampler,
 )
-from kstar_rl.data.zarr_storage import ZarrStorage, as_batch
+from kstar_rl.data.zarr_storage import ZarrStorage, already_batched
 from kstar_rl.keys import DENSE_OBSERVATION_KEYS
 
 
@@ -92,5 +92,5 @@ def keyframe_replay_buffer(
         ),
         batch_size=batch_size,
         prefetch=prefetch,
-        collate_fn=as_batch,
+        collate_fn=already_batched,
     )

@@ -18,11 +18,12 @@ Example (an in-memory store; a collected one is opened by its path, e.g.
     >>> storage = ZarrStorage("memory://example/lift_ball.zarr", cache=True)
     >>> sampler = SliceSampler(slice_len=8, ends=storage.episode_end_mask(), cache_values=True,
     ...                        truncated_key=None, init_key=None)  # None: no extra reads
-    >>> rb = ReplayBuffer(storage=storage, sampler=sampler, batch_size=64, collate_fn=as_batch)
+    >>> rb = ReplayBuffer(storage=storage, sampler=sampler, batch_size=64,
+    ...                   collate_fn=already_batched)
     >>> rb.sample()["joint_pos"].shape
     torch.Size([64, 14])
 
-``get`` already returns a batched TensorDict, so replay buffers take ``collate_fn=as_batch``.
+``get`` already returns a batched TensorDict, so replay buffers take ``collate_fn=already_batched``.
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ DUMP_FILE = "zarr_storage.json"  # what `ZarrStorage.dumps` writes
 KEYFRAME_KEYS = (JOINT_VEL, JOINT_POS, GRIPPER_COMMAND)
 
 
-def as_batch(batch: TensorDict) -> TensorDict:
+def already_batched(batch: TensorDict) -> TensorDict:
     """The replay buffers' ``collate_fn`` for this storage: its samples are already batched."""
     return batch
 

@@ -9,14 +9,14 @@ from kstar_rl.envs.env import BimanualEnv
 from kstar_rl.envs.ik_posture import IKPostureInAction
 from kstar_rl.envs.registration import (
     env_id,
-    make_task_env,
+    make_gym_env,
     register_all,
     register_scene,
     register_task,
 )
 from kstar_rl.envs.task import Task, TaskFrame
 from kstar_rl.envs.tasks import TASKS, make_task
-from kstar_rl.envs.torchrl_env import make_env
+from kstar_rl.envs.torchrl_env import make_torchrl_env
 
 register_all()
 
@@ -30,9 +30,9 @@ __all__ = [
     "Task",
     "TaskFrame",
     "env_id",
-    "make_env",
+    "make_gym_env",
     "make_task",
-    "make_task_env",
+    "make_torchrl_env",
     "register_all",
     "register_scene",
     "register_task",

@@ -3,8 +3,8 @@
 A collector resets its envs itself, without seeds, and dies with the first exception an env
 raises. For evaluation each episode must have a known seed, an episode that raises must end as
 a recorded failure, and a few episodes should be filmed, all in the worker process that steps
-the env. A wrapper's ``info_entries`` name what it adds to ``info``; `make_env` reads them into
-the collected tensordict.
+the env. A wrapper's ``info_entries`` name what it adds to ``info``; `make_torchrl_env` reads
+them into the collected tensordict.
 """
 
 from __future__ import annotations

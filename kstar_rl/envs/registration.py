@@ -7,7 +7,7 @@ user's own module::
     from kstar_rl.envs import register_task
     register_task(TouchBlock, TouchBlockExpert)
 
-after which every part that takes a task name (`BimanualEnv`, `make_env`, collection,
+after which every part that takes a task name (`BimanualEnv`, `make_torchrl_env`, collection,
 training's stores, evaluation) accepts ``"touch_block"``. Worker processes started with
 ``spawn`` import the package afresh: name the module in `kstar_rl.plugins.load_plugins` (or a
 recipe's ``imports``) and they import it too.
@@ -96,7 +96,7 @@ def _register_env_id(name: str, replace: bool = False) -> None:
         gym.register(id=env_id(name), entry_point=TASKS[name].entry_point, kwargs={"task": name})
 
 
-def make_task_env(task: str, **env_kwargs) -> gym.Env:
+def make_gym_env(task: str, **env_kwargs) -> gym.Env:
     """The bare gymnasium env of a task name (its class is the task's ``entry_point``), as
     collection and the benches drive it; ``env_kwargs`` go to that class."""
     return gym.make(env_id(task), disable_env_checker=True, **env_kwargs).unwrapped

@@ -1,4 +1,4 @@
-"""`make_env`: a task as a TorchRL environment.
+"""`make_torchrl_env`: a task as a TorchRL environment.
 
 The gymnasium env is wrapped with TorchRL's ``GymWrapper``; an info reader with explicit specs
 turns ``info`` (success, IK failures, collisions, physics steps) into tensordict entries, and
@@ -50,7 +50,7 @@ def _info_spec(n_arms: int, device, extra: dict[str, torch.dtype]) -> Composite:
     )
 
 
-def make_env(
+def make_torchrl_env(
     task: str,
     device: str | torch.device = "cpu",
     wrappers: Sequence[Callable[[gym.Env], gym.Env]] = (),
@@ -63,8 +63,8 @@ def make_env(
     the ``info`` entries they declare in ``info_entries`` are read like the env's own.
 
     Example:
-        >>> from kstar_rl.envs import make_env
-        >>> env = make_env("lift_ball")
+        >>> from kstar_rl.envs import make_torchrl_env
+        >>> env = make_torchrl_env("lift_ball")
         >>> td = env.rollout(2)
         >>> td["next", "success"].shape
         torch.Size([2])

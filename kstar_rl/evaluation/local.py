@@ -24,7 +24,7 @@ from torchrl.envs import InitTracker, ParallelEnv, TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
 from kstar_rl.devices import resolve_device
-from kstar_rl.envs import make_env
+from kstar_rl.envs import make_torchrl_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
 from kstar_rl.envs.ik_posture import IKPostureInAction
 from kstar_rl.envs.tasks import check_task_options, make_task
@@ -67,7 +67,7 @@ def policy_env(
     render_mode = "rgb_array" if render else None
     if observation is not None:
         env_kwargs.setdefault("cameras", observation.camera_config())
-    env = make_env(task, render_mode=render_mode, wrappers=wrappers, **env_kwargs)
+    env = make_torchrl_env(task, render_mode=render_mode, wrappers=wrappers, **env_kwargs)
     keys = (
         [(OBSERVATION, k) for k in DENSE_OBSERVATION_KEYS]
         if observation is None

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from synthetic_data import ATTRIBUTES, evenly_spaced_keyframes, synthetic_episode
 from torchrl.data import ReplayBuffer, SliceSampler, TensorDictReplayBuffer
 
-from kstar_rl.data import EpisodeWriter, StoreError, ZarrStorage, as_batch, layout
+from kstar_rl.data import EpisodeWriter, StoreError, ZarrStorage, already_batched, layout
 
 DTYPES = [np.float32, np.float64, np.int64, np.int32, np.uint8, np.bool_]
 
@@ -188,7 +188,7 @@ def test_replay_buffer_with_slice_sampler_reads_only_what_it_samples(store_path)
         truncated_key=None,
         init_key=None,
     )
-    rb = ReplayBuffer(storage=storage, sampler=sampler, batch_size=30, collate_fn=as_batch)
+    rb = ReplayBuffer(storage=storage, sampler=sampler, batch_size=30, collate_fn=already_batched)
     batch = rb.sample()
     assert batch.shape == torch.Size([30])
     time = batch["time"].reshape(3, 10)
@@ -198,7 +198,7 @@ def test_replay_buffer_with_slice_sampler_reads_only_what_it_samples(store_path)
 
 def test_replay_buffer_extend_appends_episodes(store_path):
     storage = ZarrStorage(store_path, mode="a", attributes=ATTRIBUTES)
-    rb = TensorDictReplayBuffer(storage=storage, writer=EpisodeWriter(), collate_fn=as_batch)
+    rb = TensorDictReplayBuffer(storage=storage, writer=EpisodeWriter(), collate_fn=already_batched)
     rng = np.random.default_rng(4)
     from kstar_rl.data.zarr_storage import _to_tensordict
 
@@ -210,7 +210,7 @@ def test_replay_buffer_extend_appends_episodes(store_path):
     assert storage.n_episodes == 2 and len(rb) == 21
     # a reopened store's buffer appends at the end, it does not overwrite row 0
     again = ZarrStorage(store_path, mode="a")
-    rb2 = TensorDictReplayBuffer(storage=again, writer=EpisodeWriter(), collate_fn=as_batch)
+    rb2 = TensorDictReplayBuffer(storage=again, writer=EpisodeWriter(), collate_fn=already_batched)
     rb2.extend(_to_tensordict(_flat(synthetic_episode(rng, 5)), (5,)))
     assert again.n_episodes == 3 and len(again) == 26
 
@@ -434,7 +434,7 @@ def test_the_default_slice_sampler_samples_within_episodes(tmp_path):
             storage=ZarrStorage(path, cache=cached),
             sampler=SliceSampler(num_slices=4),
             batch_size=40,
-            collate_fn=as_batch,
+            collate_fn=already_batched,
         )
         batch = rb.sample().reshape(4, 10)
         assert torch.equal(batch["episode"], batch["time"].to(torch.int64))

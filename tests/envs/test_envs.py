@@ -8,14 +8,14 @@ import pytest
 import kstar_rl.envs  # noqa: F401  (registers the ids)
 from kstar_rl.envs import TASKS, env_id
 from kstar_rl.envs.experts import make_expert, rollout
-from kstar_rl.envs.registration import make_task_env
+from kstar_rl.envs.registration import make_gym_env
 
 TASK_NAMES = sorted(TASKS)
 
 
 @pytest.fixture(scope="module", params=TASK_NAMES)
 def env(request):
-    env = make_task_env(request.param)
+    env = make_gym_env(request.param)
     yield env
     env.close()
 
@@ -125,7 +125,7 @@ def test_out_of_workspace_is_clipped_and_flagged(env):
 
 @pytest.mark.parametrize("task", TASK_NAMES)
 def test_expert_solves_seeded_episode(task):
-    env = make_task_env(task, record=True)
+    env = make_gym_env(task, record=True)
     episode = rollout(env, make_expert(env), seed=0)
     assert episode.success
     traj = episode.trajectory
@@ -142,7 +142,7 @@ def test_expert_solves_seeded_episode(task):
 def test_expert_success_rate(task, episodes, wins_needed):
     """Seeded episodes from 100 on: 6, all won, by default; 40 in ``make test-all``
     (bench/experts.py runs 100 for docs/tasks.md)."""
-    env = make_task_env(task)
+    env = make_gym_env(task)
     expert = make_expert(env)
     wins = sum(rollout(env, expert, seed).success for seed in range(100, 100 + episodes))
     env.close()

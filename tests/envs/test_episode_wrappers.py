@@ -1,5 +1,5 @@
 """The evaluation wrappers: scheduled seeds, exceptions as recorded failures, filmed episodes,
-and their info entries through `make_env`."""
+and their info entries through `make_torchrl_env`."""
 
 import json
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from kstar_rl.envs import BimanualEnv, make_env
+from kstar_rl.envs import BimanualEnv, make_torchrl_env
 from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSchedule
 
 
@@ -73,7 +73,7 @@ def test_a_filming_interval_below_one_is_refused(base, tmp_path):
 
 
 def test_make_env_reads_the_wrappers_info_entries(tmp_path):
-    env = make_env(
+    env = make_torchrl_env(
         "lift_ball",
         wrappers=[lambda e: SeedSchedule(e, [42]), lambda e: EpisodeErrors(e, tmp_path / "l")],
     )

@@ -11,9 +11,9 @@ import torch
 from gym_aloha.constants import ASSETS_DIR
 from gym_aloha.utils import sample_box_pose, sample_insertion_pose
 
-from kstar_rl.envs import make_env
+from kstar_rl.envs import make_torchrl_env
 from kstar_rl.envs.experts import make_expert, rollout
-from kstar_rl.envs.registration import make_task_env
+from kstar_rl.envs.registration import make_gym_env
 from kstar_rl.keys import TASK_STAGE
 from kstar_rl.robots import Kinematics, make_robot
 from kstar_rl.robots.aloha import ARM_ROOTS, FINGER_HALF_WIDTH, FINGER_REACH, tcp_offsets
@@ -21,7 +21,7 @@ from kstar_rl.robots.aloha import ARM_ROOTS, FINGER_HALF_WIDTH, FINGER_REACH, tc
 
 @pytest.fixture(scope="module")
 def cube_env():
-    env = make_task_env(
+    env = make_gym_env(
         "aloha_transfer_cube", cameras=("front", "overhead"), image_size=16, depth=True
     )
     yield env
@@ -87,7 +87,7 @@ def test_finger_constants_match_gym_aloha_meshes():
     ],
 )
 def test_reset_places_objects_by_gym_aloha_from_the_seed(task, placement):
-    env = make_task_env(task)
+    env = make_gym_env(task)
     try:
         for seed in (0, 7):
             obs, _ = env.reset(seed=seed)
@@ -136,7 +136,7 @@ def test_observation_renders_only_the_library_cameras(cube_env):
 
 
 def test_torchrl_env_reports_gym_aloha_stage():
-    env = make_env("aloha_transfer_cube")
+    env = make_torchrl_env("aloha_transfer_cube")
     try:
         td = env.rollout(2)
         assert td["next", TASK_STAGE].dtype == torch.int64

@@ -4,7 +4,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from kstar_rl.envs import BimanualEnv, make_env
+from kstar_rl.envs import BimanualEnv, make_torchrl_env
 from kstar_rl.envs.experts import make_expert
 from kstar_rl.envs.experts.base import expert_rng
 from kstar_rl.envs.task import set_free_pose
@@ -98,7 +98,7 @@ def test_bad_head_friction_is_refused():
 def test_task_options_reach_the_task_by_name():
     """The grasp assist switched on through the env's name-based construction, as the
     evaluation recipe does (``+task_options.grasp_assist=true``); unknown options are named."""
-    env = make_env("sweep_dustpan", task_options={"grasp_assist": True})
+    env = make_torchrl_env("sweep_dustpan", task_options={"grasp_assist": True})
     task = env.base_env._env.unwrapped.task
     assert task.grasp_assist
     env.close()

@@ -4,11 +4,13 @@ import torch
 from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
 
-from kstar_rl.envs import make_env
+from kstar_rl.envs import make_torchrl_env
 
 
 def test_check_env_specs_with_cameras():
-    env = make_env("handover_item_easy", cameras=("front", "left_wrist"), image_size=16, depth=True)
+    env = make_torchrl_env(
+        "handover_item_easy", cameras=("front", "left_wrist"), image_size=16, depth=True
+    )
     check_env_specs(env)
     td = env.rollout(2)
     assert td["observation", "rgb", "front"].shape == (2, 16, 16, 3)
@@ -19,7 +21,7 @@ def test_check_env_specs_with_cameras():
 
 
 def test_parallel_env():
-    env = ParallelEnv(2, functools.partial(make_env, "lift_ball"))
+    env = ParallelEnv(2, functools.partial(make_torchrl_env, "lift_ball"))
     try:
         check_env_specs(env)
         td = env.rollout(2)

@@ -14,7 +14,7 @@ from torchrl.envs.utils import check_env_specs
 
 from kstar_rl.data import ZarrStorage, keyframe_replay_buffer
 from kstar_rl.data.collection import CollectionConfig, collect
-from kstar_rl.envs import make_env
+from kstar_rl.envs import make_torchrl_env
 from kstar_rl.robots import Kinematics, RobotGraph, make_robot
 from kstar_rl.transforms import (
     GRAPH_NODES_KEY,
@@ -30,7 +30,7 @@ KEYS = [("observation", k) for k in ("joint_pos", "gripper", "tcp_pose", "object
 
 
 def policy_env(history: int = 2, task: str = "lift_ball"):
-    env = make_env(task, max_episode_steps=4)
+    env = make_torchrl_env(task, max_episode_steps=4)
     ranks = frame_ranks_from_spec(env.observation_spec, KEYS)
     robot = make_robot("panda")
     return TransformedEnv(
@@ -104,7 +104,7 @@ def test_history_zero_keeps_a_time_dim():
 
 def test_parallel_env():
     env = ParallelEnv(
-        2, partial(make_env, "lift_ball", max_episode_steps=4), mp_start_method="fork"
+        2, partial(make_torchrl_env, "lift_ball", max_episode_steps=4), mp_start_method="fork"
     )
     ranks = frame_ranks_from_spec(env.observation_spec[0], KEYS)
     env = TransformedEnv(
@@ -176,7 +176,7 @@ def test_instruction_features_in_an_env_and_a_replay_batch():
     """The same transform puts the instruction's feature on every env step (specs included)
     and on every row of a replay batch."""
     feature = torch.linspace(-1, 1, 8)
-    env = make_env("lift_ball", max_episode_steps=2)
+    env = make_torchrl_env("lift_ball", max_episode_steps=2)
     env.append_transform(InstructionFeatures(feature))
     check_env_specs(env)
     rollout = env.rollout(2, lambda td: td.set("action", reachable_action_flat(td)))
@@ -198,7 +198,7 @@ def test_normalized_env_specs_hold_what_the_env_returns_and_takes():
     """An env with Bounded keys (the gripper observation, the action): with the transform the
     specs are in normalised units, so TorchRL's own check passes and a random action drawn from
     the outer spec reaches the env inside its bounds."""
-    env = make_env("lift_ball", max_episode_steps=3)
+    env = make_torchrl_env("lift_ball", max_episode_steps=3)
     action_spec = env.full_action_spec["action"]
     low, high = action_spec.space.low, action_spec.space.high
     middle, half = (low + high) / 2, (high - low) / 4  # statistics narrower than the bounds

@@ -6,7 +6,7 @@ import numpy as np
 
 from kstar_rl.envs.cameras import CameraConfig, CameraRig
 from kstar_rl.envs.experts import make_expert, rollout
-from kstar_rl.envs.registration import make_task_env
+from kstar_rl.envs.registration import make_gym_env
 from kstar_rl.keys import RGB
 
 VIEWS = ("front", "overhead")
@@ -17,7 +17,7 @@ def episode_picture(
 ) -> tuple[np.ndarray, bool]:
     """``[2 * height, len(views) * width, 3]`` picture: the views at reset (top row) and after
     the expert's episode (bottom row), and whether the expert succeeded."""
-    env = make_task_env(task)
+    env = make_gym_env(task)
     rig = CameraRig(env.model, CameraConfig(tuple(views), height, width), env.model_cameras)
     try:
         env.reset(seed=seed)
