@@ -1,19 +1,26 @@
-"""Checks of a recipe's settings, run before it collects, trains or writes anything.
+"""A recipe's settings: their defaults from the library's dataclasses, and checks of what
+only a recipe knows, run before it collects, trains or writes anything.
 
-Hydra passes an override such as ``episodes=abc`` through as a string, and a setting out of
-range would otherwise surface late (after a collection, inside a backward pass). Each recipe
-declares its settings as `Setting` rules; `check_settings` tests them all and raises one
-`SettingsError` listing every bad setting with its value and what was expected.
+`register_schema` puts a settings dataclass (`TrainSettings`, `EvalSettings`) into Hydra's
+config store with the recipe's own keys beside it, so a recipe's yaml lists only what it
+chooses differently from the dataclass's defaults; the dataclass's ``__post_init__`` checks
+its values. What the dataclass cannot know (plugin imports, paths that must exist, a task
+among the registered ones) is declared as `Setting` rules: Hydra passes an override such as
+``episodes=abc`` through as a string, and `check_settings` raises one `SettingsError` listing
+every bad setting with its value and what was expected.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import os
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
+
+from omegaconf import MISSING
 
 from kstar_rl.plugins import load_plugins
 
@@ -121,3 +128,46 @@ COUNT = Setting(int, minimum=1)
 SEED = Setting(int, minimum=0)
 FLAG = Setting(bool)
 IMPORTS = Setting(list, item=str)  # modules that register tasks, robots, encoders (plugins)
+
+
+def register_schema(name: str, settings_class: type, **recipe_keys: Any) -> None:
+    """Register ``settings_class``'s fields with their defaults (a field without one is
+    required: ``???``), and the recipe's own ``recipe_keys`` with theirs, as Hydra config
+    ``name``, for a recipe's yaml to start from (``defaults: [<name>, _self_]``). Every key is
+    typed ``Any``: the values are checked by the dataclass and `check_settings`, whose errors
+    name the setting, not by OmegaConf; a key neither has is refused by Hydra."""
+    from hydra.core.config_store import ConfigStore
+
+    def default(field: dataclasses.Field) -> dataclasses.Field:
+        if field.default_factory is not dataclasses.MISSING:
+            return dataclasses.field(default_factory=field.default_factory)
+        value = MISSING if field.default is dataclasses.MISSING else field.default
+        return dataclasses.field(default=value)
+
+    fields = [(f.name, Any, default(f)) for f in dataclasses.fields(settings_class)]
+    fields += [
+        (key, Any, dataclasses.field(default_factory=lambda v=value: _copy(v)))
+        for key, value in recipe_keys.items()
+    ]
+    ConfigStore.instance().store(name=name, node=dataclasses.make_dataclass(name, fields))
+
+
+def schema_defaults(settings_class: type, **recipe_keys: Any) -> dict[str, Any]:
+    """What `register_schema` gives each key when a yaml does not set it (``???``: required)."""
+    values = {}
+    for field in dataclasses.fields(settings_class):
+        if field.default_factory is not dataclasses.MISSING:
+            values[field.name] = field.default_factory()
+        else:
+            values[field.name] = "???" if field.default is dataclasses.MISSING else field.default
+    return {**values, **recipe_keys}
+
+
+def _copy(value: Any) -> Any:
+    return (
+        list(value)
+        if isinstance(value, list)
+        else dict(value)
+        if isinstance(value, dict)
+        else value
+    )

@@ -19,6 +19,7 @@ rollouts (GIF without ffmpeg).
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -30,45 +31,50 @@ from tqdm import tqdm
 from kstar_rl.checkpoints import checkpoint_stores, load_checkpoint, load_policy
 from kstar_rl.data import ZarrStorage
 from kstar_rl.envs.tasks import TASKS
-from kstar_rl.evaluation import BACKENDS, COLLECTORS, evaluate
-from kstar_rl.modules.config import SAMPLERS
+from kstar_rl.evaluation import EvalSettings, evaluate
 from kstar_rl.modules.pretrained import is_pretrained_folder, pretrained_tasks
 from kstar_rl.recipe_settings import (
     COUNT,
     FLAG,
     IMPORTS,
-    SEED,
     Setting,
+    SettingsError,
     check_settings,
     exits_on_bad_settings,
+    register_schema,
 )
 
+# the recipe's own keys beside EvalSettings' fields (recipes/config/evaluate.yaml starts from them)
+RECIPE_KEYS = {
+    "checkpoint": "???",  # a checkpoint (.pt), a pretrained folder or a Hub repository id
+    "task": None,  # default: every task of the checkpoint's training stores, in turn
+    "episodes": 20,
+    "ema": True,  # the EMA weights of a checkpoint
+    "progress": True,
+    "imports": [],  # modules that register tasks, robots or encoders (docs/extending.md)
+}
+register_schema("evaluate_settings", EvalSettings, **RECIPE_KEYS)
+# what only the recipe checks; EvalSettings checks its own fields
 SETTINGS = {
     "imports": IMPORTS,
     "checkpoint": Setting(str, exists=True),
     "task": Setting(str, choices=lambda: sorted(TASKS), nullable=True),
-    "device": Setting(str),
     "episodes": COUNT,
-    "first_seed": SEED,
-    "steps": Setting(int, minimum=1, nullable=True),
-    "sampler": Setting(str, choices=sorted(SAMPLERS), nullable=True),
-    "ik_posture": FLAG,
-    "n_execute": COUNT,
-    "ensemble": Setting(float, minimum=0, nullable=True),
-    "backend": Setting(str, choices=BACKENDS),
-    "address": Setting(str, nullable=True),
-    "video_episodes": Setting(int, minimum=0),
     "ema": FLAG,
-    "workers": COUNT,
-    "collector": Setting(str, choices=COLLECTORS),
     "progress": FLAG,
 }
+EVAL_FIELDS = [f.name for f in dataclasses.fields(EvalSettings)]
 
 
 @hydra.main(config_path="config", config_name="evaluate", version_base=None)
 @exits_on_bad_settings
 def main(cfg: DictConfig) -> None:
-    check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "evaluate")
+    values = OmegaConf.to_container(cfg, resolve=True)
+    check_settings(values, SETTINGS, "evaluate")
+    try:
+        settings = EvalSettings(**{k: values[k] for k in EVAL_FIELDS})
+    except (TypeError, ValueError) as error:  # the dataclass's own checks, refused alike
+        raise SettingsError(f"evaluate: bad settings\n  {error}") from error
     if cfg.task:
         tasks = [cfg.task]
     elif is_pretrained_folder(cfg.checkpoint):
@@ -80,34 +86,16 @@ def main(cfg: DictConfig) -> None:
         tasks = [ZarrStorage(store).attributes["task"] for store in stores]
     model = load_policy(cfg.checkpoint, use_ema=cfg.ema, device=cfg.device)
     for task in tasks:
-        evaluate_task(cfg, model, task)
+        evaluate_task(cfg, settings, model, task)
 
 
-def evaluate_task(cfg: DictConfig, model, task: str) -> None:
+def evaluate_task(cfg: DictConfig, settings: EvalSettings, model, task: str) -> None:
     with tqdm(total=cfg.episodes, unit="episode", disable=not cfg.progress, desc=task) as bar:
 
         def progress(done: int, total: int) -> None:
             bar.update(done - bar.n)
 
-        report = evaluate(
-            model,
-            task,
-            cfg.episodes,
-            cfg.first_seed,
-            cfg.steps,
-            cfg.video_episodes,
-            cfg.out_dir,
-            progress=progress,
-            workers=cfg.workers,
-            collector=cfg.collector,
-            sampler=cfg.sampler,
-            task_options=OmegaConf.to_container(cfg.task_options),
-            ik_posture=cfg.ik_posture,
-            n_execute=cfg.n_execute,
-            ensemble=cfg.ensemble,
-            backend=cfg.backend,
-            address=cfg.address,
-        )
+        report = evaluate(model, task, cfg.episodes, settings, progress=progress)
     print(report.table())
     print(f"results: {cfg.out_dir}/{task}_evaluation.json; video: {report.video}")
 

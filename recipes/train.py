@@ -33,9 +33,13 @@ from kstar_rl.recipe_settings import (
     SettingsError,
     check_settings,
     exits_on_bad_settings,
+    register_schema,
 )
 from kstar_rl.training import TrainSettings, train
 
+# the recipe's own key beside TrainSettings' fields (recipes/config/train.yaml starts from them)
+RECIPE_KEYS = {"imports": []}  # modules that register tasks, robots or encoders (docs/extending.md)
+register_schema("train_settings", TrainSettings, **RECIPE_KEYS)
 # the rest is checked by TrainSettings, before anything is trained or written
 SETTINGS = {"imports": IMPORTS, "store": Setting(str, exists=True)}
 

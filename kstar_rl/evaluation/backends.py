@@ -1,55 +1,39 @@
 """`evaluate`: a policy on seeded episodes, on this machine or sharded over Ray.
 
 The same arguments and the same per-episode results either way (`kstar_rl.evaluation.local`,
-`kstar_rl.evaluation.ray_backend`); settings are checked here, in the calling process, before
-any worker starts.
+`kstar_rl.evaluation.ray_backend`); the settings (`EvalSettings`) and the call's own values
+are checked in the calling process, before any worker starts.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
-import torch
-
 from kstar_rl.evaluation.local import check_arguments, evaluate_locally
 from kstar_rl.evaluation.ray_backend import evaluate_on_ray
-from kstar_rl.evaluation.report import EVAL_SEED_OFFSET, EvaluationReport
+from kstar_rl.evaluation.report import EvaluationReport
+from kstar_rl.evaluation.settings import EvalSettings
 from kstar_rl.modules import KStarDiffuser
-
-BACKENDS = ("local", "ray")
 
 
 def evaluate(
     model: KStarDiffuser,
     task: str,
     episodes: int,
-    first_seed: int = EVAL_SEED_OFFSET,
-    steps: int | None = None,
-    video_episodes: int = 2,
-    out_dir: str | Path | None = None,
+    settings: EvalSettings | None = None,
     progress=None,
-    workers: int = 1,
-    collector: str = "sync",
-    sampler: str | None = None,
-    task_options: dict | None = None,
-    ik_posture: bool = False,
-    device: str | torch.device | None = None,
-    n_execute: int = 1,
-    ensemble: float | None = None,
-    backend: str = "local",
-    address: str | None = None,
+    **changes,
 ) -> EvaluationReport:
     """Roll the policy out on seeds ``first_seed .. first_seed + episodes - 1`` of ``task``
-    through a TorchRL collector over ``workers`` envs (see `make_collector`). ``steps`` and
-    ``sampler`` ("ddpm" or "ddim") override the model's sampling configuration;
-    ``task_options`` go to the task's constructor (`make_task`). ``ik_posture``: the
-    controller's IK is seeded and softly pulled toward the joint head's predicted angles
-    (`IKPostureInAction`; no effect for a policy without the kinematic module).
-    ``n_execute``: keyframes of each predicted chunk executed before sampling again
-    (`KStarActor`; 1 replans at every keyframe); ``ensemble=k``: ACT's temporal ensembling of
-    the overlapping chunks (`KStarActor`). ``backend="ray"`` shards the seeds over ``workers``
-    Ray tasks on the cluster at ``address`` (`kstar_rl.evaluation.ray_backend`; the same per-episode
-    results; a dead worker's shard is run again).
+    through a TorchRL collector over ``workers`` envs (see `make_collector`), as ``settings``
+    say (`EvalSettings`; keyword ``changes`` replace its fields, e.g. ``workers=2``).
+    ``steps`` and ``sampler`` override the model's sampling configuration; ``task_options``
+    go to the task's constructor (`make_task`). ``ik_posture``: the controller's IK is seeded
+    and softly pulled toward the joint head's predicted angles (`IKPostureInAction`; no effect
+    for a policy without the kinematic module). ``n_execute``: keyframes of each predicted
+    chunk executed before sampling again (`KStarActor`; 1 replans at every keyframe);
+    ``ensemble=k``: ACT's temporal ensembling of the overlapping chunks (`KStarActor`).
+    ``backend="ray"`` shards the seeds over ``workers`` Ray tasks on the cluster at
+    ``address`` (`kstar_rl.evaluation.ray_backend`; the same per-episode results; a dead
+    worker's shard is run again). ``progress(done, total)`` is called as episodes end.
 
     The envs render what the policy observes (``model.config.observation``: its cameras, at
     its image size and modalities) and, with language on, carry the feature of ``task``'s
@@ -63,18 +47,17 @@ def evaluate(
     (`KStarActor`), so the actions, and the result, do not depend on the worker count (up to
     float rounding in batched layers).
     """
-    check_arguments(task, episodes, workers, collector, sampler, task_options)
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    task_options = dict(task_options or {})
-    if backend == "ray":
+    s = (settings or EvalSettings()).replace(**changes)
+    check_arguments(task, episodes, s.task_options)
+    if s.backend == "ray":
         return evaluate_on_ray(
-            model, task, episodes, first_seed, workers, video_episodes, out_dir, address,
-            progress, steps=steps, collector=collector, sampler=sampler,
-            task_options=task_options, ik_posture=ik_posture, n_execute=n_execute,
-            ensemble=ensemble,
+            model, task, episodes, s.first_seed, s.workers, s.video_episodes, s.out_dir,
+            s.address, progress, steps=s.steps, collector=s.collector, sampler=s.sampler,
+            task_options=s.task_options, ik_posture=s.ik_posture, n_execute=s.n_execute,
+            ensemble=s.ensemble,
         )  # fmt: skip
     return evaluate_locally(
-        model, task, episodes, first_seed, steps, video_episodes, out_dir, progress, workers,
-        collector, sampler, task_options, ik_posture, device, n_execute, ensemble,
+        model, task, episodes, s.first_seed, s.steps, s.video_episodes, s.out_dir, progress,
+        s.workers, s.collector, s.sampler, s.task_options, s.ik_posture, s.device, s.n_execute,
+        s.ensemble,
     )  # fmt: skip

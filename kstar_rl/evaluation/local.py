@@ -29,6 +29,7 @@ from kstar_rl.envs.episode_wrappers import EpisodeErrors, FilmEpisodes, SeedSche
 from kstar_rl.envs.ik_posture import IKPostureInAction
 from kstar_rl.envs.tasks import check_task_options, make_task
 from kstar_rl.evaluation.report import EpisodeResult, EvaluationReport
+from kstar_rl.evaluation.settings import COLLECTORS
 from kstar_rl.keys import (
     ACTION,
     DENSE_OBSERVATION_KEYS,
@@ -41,11 +42,8 @@ from kstar_rl.keys import (
     TASK_STAGE,
 )
 from kstar_rl.modules import KStarActor, KStarDiffuser
-from kstar_rl.modules.config import SAMPLERS
 from kstar_rl.observation import PolicyObservation
 from kstar_rl.transforms import InstructionFeatures, KeyframeHistory, frame_ranks_from_spec
-
-COLLECTORS = ("sync", "multisync")
 
 
 def policy_env(
@@ -278,22 +276,12 @@ def evaluate_locally(
     return report
 
 
-def check_arguments(
-    task: str,
-    episodes: int,
-    workers: int,
-    collector: str,
-    sampler: str | None,
-    task_options: dict | None,
-) -> None:
-    """Refuse bad settings in the calling process, before any worker starts."""
-    if episodes < 1 or workers < 1:
-        raise ValueError(f"episodes and workers must be >= 1, got {episodes}, {workers}")
-    if collector not in COLLECTORS:
-        raise ValueError(f"collector must be one of {COLLECTORS}, got {collector!r}")
-    if sampler is not None and sampler not in SAMPLERS:
-        raise ValueError(f"sampler must be one of {sorted(SAMPLERS)} or None, got {sampler!r}")
-    check_task_options(task, dict(task_options or {}))  # a bad option fails here, not in a worker
+def check_arguments(task: str, episodes: int, task_options: dict) -> None:
+    """Refuse a call's own values in the calling process, before any worker starts (the
+    settings checked themselves: `EvalSettings`)."""
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    check_task_options(task, task_options)  # a bad option fails here, not in a worker
 
 
 def _worker_env_fns(

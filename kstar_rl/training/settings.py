@@ -81,7 +81,7 @@ class TrainSettings:
     precision: str = "fp32"  # fp32, or bf16 autocast
     compile: bool = False  # torch.compile the network's blocks
     log_every: int = 50
-    checkpoint_every: int = 500
+    checkpoint_every: int = 1000
     eval_every: int = 0  # evaluate the EMA policy every so many steps (0: never)
     eval_episodes: int = 10
     eval_videos: int = 1  # episodes of each training-time evaluation filmed (mp4)

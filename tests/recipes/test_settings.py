@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
-from kstar_rl.recipe_settings import COUNT, Setting, SettingsError, check_settings
+from kstar_rl.recipe_settings import (
+    COUNT,
+    Setting,
+    SettingsError,
+    check_settings,
+    schema_defaults,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -78,3 +87,50 @@ def test_a_training_setting_out_of_range_is_its_message_alone_unless_hydra_full_
     env = {**os.environ, "HYDRA_FULL_ERROR": "1"}
     full = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
     assert full.returncode != 0 and "Traceback" in full.stderr and "SettingsError" in full.stderr
+
+
+def recipe_module(name: str):
+    """recipes/<name>.py as a module (its schema registered with Hydra, nothing run)."""
+    spec = importlib.util.spec_from_file_location(name, ROOT / "recipes" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+# what a recipe's yaml sets beyond its dataclass's defaults, and why
+DELIBERATE = {
+    "train": {
+        "store": "an example store, so that the bare command runs after collect_demos",
+        "out_dir": "a fresh timestamped folder per run",
+    },
+    "evaluate": {
+        "device": "the recipe loads the policy onto the CPU unless told (evaluate: where it is)",
+        "out_dir": "reports and videos written, to a timestamped folder",
+    },
+}
+
+
+@pytest.mark.parametrize(
+    "recipe, settings_class",
+    [("train", "TrainSettings"), ("evaluate", "EvalSettings")],
+)
+def test_a_recipes_yaml_sets_only_what_differs_from_its_dataclass(recipe, settings_class):
+    module = recipe_module(recipe)
+    defaults = schema_defaults(getattr(module, settings_class), **module.RECIPE_KEYS)
+    written = OmegaConf.to_container(OmegaConf.load(ROOT / "recipes" / "config" / f"{recipe}.yaml"))
+    assert written.pop("defaults") == [f"{recipe}_settings", "_self_"]
+    written.pop("hydra")
+    unknown = sorted(set(written) - set(defaults))
+    assert not unknown, f"{recipe}.yaml sets keys its schema lacks: {unknown}"
+    restated = sorted(k for k, v in written.items() if v == defaults[k] and k not in DELIBERATE)
+    assert not restated, f"{recipe}.yaml restates its defaults: {restated}"
+    undeclared = sorted(set(written) - set(DELIBERATE[recipe]))
+    assert not undeclared, f"{recipe}.yaml overrides {undeclared} without a reason listed here"
+    # composed as Hydra composes it: every other key holds the dataclass's default
+    with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
+        composed = compose(recipe)
+    values = OmegaConf.to_container(composed)
+    for key, value in defaults.items():
+        if key not in written:
+            assert values[key] == (value if value != "???" else values[key]), key
+    assert OmegaConf.is_missing(composed, "checkpoint") == (recipe == "evaluate")
