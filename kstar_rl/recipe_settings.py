@@ -130,44 +130,45 @@ FLAG = Setting(bool)
 IMPORTS = Setting(list, item=str)  # modules that register tasks, robots, encoders (plugins)
 
 
-def register_schema(name: str, settings_class: type, **recipe_keys: Any) -> None:
-    """Register ``settings_class``'s fields with their defaults (a field without one is
-    required: ``???``), and the recipe's own ``recipe_keys`` with theirs, as Hydra config
-    ``name``, for a recipe's yaml to start from (``defaults: [<name>, _self_]``). Every key is
-    typed ``Any``: the values are checked by the dataclass and `check_settings`, whose errors
-    name the setting, not by OmegaConf; a key neither has is refused by Hydra."""
+def register_schema(
+    name: str, settings_class: type, exclude: Sequence[str] = (), **recipe_keys: Any
+) -> None:
+    """Register ``settings_class``'s fields (but ``exclude``'s, which the recipe sets itself)
+    with their defaults (a field without one is required: ``???``), and the recipe's own
+    ``recipe_keys`` with theirs (a recipe key of a field's name gives it the recipe's
+    form, e.g. a mapping where the dataclass takes pairs), as Hydra config ``name``, for a
+    recipe's yaml to start from (``defaults: [<name>, _self_]``). Every key is typed ``Any``:
+    the values are checked by the dataclass and `check_settings`, whose errors name the
+    setting, not by OmegaConf; a key neither has is refused by Hydra."""
     from hydra.core.config_store import ConfigStore
 
-    def default(field: dataclasses.Field) -> dataclasses.Field:
-        if field.default_factory is not dataclasses.MISSING:
-            return dataclasses.field(default_factory=field.default_factory)
-        value = MISSING if field.default is dataclasses.MISSING else field.default
-        return dataclasses.field(default=value)
-
-    fields = [(f.name, Any, default(f)) for f in dataclasses.fields(settings_class)]
-    fields += [
-        (key, Any, dataclasses.field(default_factory=lambda v=value: _copy(v)))
-        for key, value in recipe_keys.items()
+    defaults = schema_defaults(settings_class, exclude, **recipe_keys)
+    fields = [
+        (key, Any, dataclasses.field(default_factory=lambda v=value: _plain(v)))
+        for key, value in defaults.items()
     ]
     ConfigStore.instance().store(name=name, node=dataclasses.make_dataclass(name, fields))
 
 
-def schema_defaults(settings_class: type, **recipe_keys: Any) -> dict[str, Any]:
+def schema_defaults(
+    settings_class: type, exclude: Sequence[str] = (), **recipe_keys: Any
+) -> dict[str, Any]:
     """What `register_schema` gives each key when a yaml does not set it (``???``: required)."""
     values = {}
     for field in dataclasses.fields(settings_class):
+        if field.name in exclude:
+            continue
         if field.default_factory is not dataclasses.MISSING:
             values[field.name] = field.default_factory()
         else:
-            values[field.name] = "???" if field.default is dataclasses.MISSING else field.default
+            values[field.name] = MISSING if field.default is dataclasses.MISSING else field.default
     return {**values, **recipe_keys}
 
 
-def _copy(value: Any) -> Any:
-    return (
-        list(value)
-        if isinstance(value, list)
-        else dict(value)
-        if isinstance(value, dict)
-        else value
-    )
+def _plain(value: Any) -> Any:
+    """A fresh copy in OmegaConf's terms (a tuple as a list)."""
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value

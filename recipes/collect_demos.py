@@ -28,35 +28,49 @@ from tqdm import tqdm
 
 from kstar_rl.data.collection import CollectionConfig, collect
 from kstar_rl.envs.experts import EXPERTS
-from kstar_rl.envs.scene import CAMERAS
 from kstar_rl.recipe_settings import (
-    COUNT,
     FLAG,
     IMPORTS,
-    SEED,
     Setting,
+    SettingsError,
     check_settings,
     exits_on_bad_settings,
+    register_schema,
 )
 from kstar_rl.training import PRESETS
 
+# the recipe's own keys beside CollectionConfig's fields (its ``task`` is each of ``tasks``);
+# recipes/config/collect_demos.yaml starts from them
+RECIPE_KEYS = {
+    # a store per task, <out>/<task>.zarr: the five Panda tasks and the two ALOHA ones
+    "tasks": [
+        "lift_ball",
+        "push_box",
+        "handover_item_easy",
+        "pick_laptop",
+        "sweep_dustpan",
+        "aloha_handover_item_easy",
+        "aloha_lift_plate",
+    ],
+    "out": "data/demos",
+    # cpu, image_cpu or paper: record what that policy observes (cameras, image_size, depth
+    # and points are then the preset's)
+    "preset": None,
+    "zoom": None,  # {camera: factor}: that camera's centre crop of 1/factor of its field
+    "task_options": {},  # every task's options, e.g. +task_options.start_posture=0.3
+    "progress": True,
+    "imports": [],  # modules that register tasks, robots or encoders (docs/extending.md)
+}
+register_schema("collect_demos_settings", CollectionConfig, exclude=("task",), **RECIPE_KEYS)
+# what only the recipe checks; CollectionConfig checks its own fields
 SETTINGS = {
     "imports": IMPORTS,
     "tasks": Setting(list, item=str, choices=lambda: sorted(EXPERTS)),
-    "episodes": Setting(int, minimum=0),
     "out": Setting(str),
-    "workers": COUNT,
-    "first_seed": SEED,
     "preset": Setting(str, choices=sorted(PRESETS), nullable=True),
-    "cameras": Setting(list, item=str, choices=CAMERAS),
-    "image_size": Setting(int, minimum=8),
-    "depth": FLAG,
-    "points": FLAG,
     "zoom": Setting(dict, nullable=True),
+    "task_options": Setting(dict),
     "progress": FLAG,
-    "keep_arm_contact": FLAG,
-    "backend": Setting(str, choices=("local", "ray")),
-    "address": Setting(str, nullable=True),
 }
 
 
@@ -69,28 +83,10 @@ def main(cfg: DictConfig) -> None:
     if not remote:
         Path(cfg.out).mkdir(parents=True, exist_ok=True)
     for task in tasks:
-        common = dict(
-            first_seed=int(cfg.first_seed),
-            workers=int(cfg.workers),
-            keep_arm_contact=bool(cfg.keep_arm_contact),
-            backend=cfg.backend,
-            address=cfg.address,
-        )
-        if cfg.preset is not None:  # record exactly what the preset's policy observes
-            observation = PRESETS[cfg.preset].model().observation
-            config = CollectionConfig.for_policy(task, int(cfg.episodes), observation, **common)
-        else:
-            config = CollectionConfig(
-                task=task,
-                episodes=int(cfg.episodes),
-                cameras=tuple(cfg.cameras),
-                image_size=int(cfg.image_size),
-                depth=bool(cfg.depth),
-                points=bool(cfg.points),
-                **common,
-            )
-        if cfg.zoom:  # those cameras' centre crops, with a preset or without
-            config = dataclasses.replace(config, zoom=OmegaConf.to_container(cfg.zoom))
+        try:
+            config = collection_config(cfg, task)
+        except (TypeError, ValueError) as error:  # the dataclass's own checks, refused alike
+            raise SettingsError(f"collect_demos: bad settings\n  {error}") from error
         store = (
             f"{str(cfg.out).rstrip('/')}/{task}.zarr" if remote else Path(cfg.out) / f"{task}.zarr"
         )
@@ -108,6 +104,34 @@ def main(cfg: DictConfig) -> None:
         )
         for seed, reason in sorted(report.failed.items()):
             print(f"  seed {seed}: {reason}")
+
+
+def collection_config(cfg: DictConfig, task: str) -> CollectionConfig:
+    """``task``'s collection as the settings say (a preset's observation, when one is named)."""
+    common = dict(
+        episodes=cfg.episodes,
+        first_seed=cfg.first_seed,
+        workers=cfg.workers,
+        keep_arm_contact=cfg.keep_arm_contact,
+        backend=cfg.backend,
+        address=cfg.address,
+        task_options=OmegaConf.to_container(cfg.task_options),
+    )
+    if cfg.preset is not None:  # record exactly what the preset's policy observes
+        observation = PRESETS[cfg.preset].model().observation
+        config = CollectionConfig.for_policy(task, observation=observation, **common)
+    else:
+        config = CollectionConfig(
+            task=task,
+            cameras=tuple(cfg.cameras),
+            image_size=cfg.image_size,
+            depth=cfg.depth,
+            points=cfg.points,
+            **common,
+        )
+    if cfg.zoom:  # those cameras' centre crops, with a preset or without
+        config = dataclasses.replace(config, zoom=OmegaConf.to_container(cfg.zoom))
+    return config
 
 
 if __name__ == "__main__":

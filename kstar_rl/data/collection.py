@@ -22,12 +22,14 @@ from kstar_rl.envs.cameras import CameraConfig, recorded_zoom, zoom_pairs
 from kstar_rl.envs.controller import ControllerConfig
 from kstar_rl.envs.experts import make_expert, rollout
 from kstar_rl.envs.registration import make_gym_env
+from kstar_rl.envs.scene import CAMERAS
 from kstar_rl.envs.tasks import check_task_options, make_task
 from kstar_rl.keys import SELF_COLLISION
 from kstar_rl.observation import PolicyObservation
 from kstar_rl.provenance import code_commit
 from kstar_rl.ray_cluster import connect
 
+BACKENDS = ("local", "ray")
 MAX_ROUNDS = 100  # give up when this many rounds of seeds commit nothing new
 
 
@@ -58,7 +60,17 @@ class CollectionConfig:
         options = self.task_options
         pairs = tuple(sorted(options.items() if isinstance(options, dict) else options))
         object.__setattr__(self, "task_options", pairs)
+        object.__setattr__(self, "cameras", tuple(self.cameras))
         check_task_options(self.task, dict(pairs))
+        for name, least in (("episodes", 0), ("first_seed", 0), ("workers", 1), ("image_size", 8)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        unknown = [c for c in self.cameras if c not in CAMERAS]
+        if unknown:
+            raise ValueError(f"cameras {unknown} are not the scene's; expected some of {CAMERAS}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
 
     @classmethod
     def for_policy(cls, task: str, episodes: int, observation: PolicyObservation, **kw):

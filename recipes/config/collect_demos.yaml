@@ -1,23 +1,15 @@
 # recipes/collect_demos.py — scripted-expert demonstrations into Zarr stores, one per task
-tasks: [lift_ball, push_box, handover_item_easy, pick_laptop, sweep_dustpan,
-        aloha_handover_item_easy, aloha_lift_plate]
+# Every setting, its default and what it does: CollectionConfig (kstar_rl/data/collection.py)
+# and the recipe's own keys (recipes/collect_demos.py), registered as `collect_demos_settings`;
+# this file sets only what the recipe chooses beyond them.
+# e.g. 'tasks=[lift_ball]' workers=2 preset=image_cpu 'zoom={front:2,overhead:2}'
+#      'cameras=[front]' image_size=64 depth=true first_seed=0 backend=ray out=s3://bucket/demos
+#      +task_options.start_posture=0.3 keep_arm_contact=true
+defaults:
+  - collect_demos_settings
+  - _self_
+
 episodes: 100         # successful episodes per task
-out: data/demos       # each task goes to <out>/<task>.zarr
-workers: 1            # rollout processes (or Ray actors)
-backend: local        # local processes, or ray: Ray actors on the cluster at address
-address: null         # with backend=ray: auto, ray://head:10001; null: RAY_ADDRESS or a local Ray
-first_seed: 0         # seeds are tried upward from here (evaluation uses 100000+)
-preset: null          # cpu, image_cpu or paper: record what that policy observes (the
-                      # four settings below are then ignored)
-cameras: []           # e.g. [front, overhead]; none: low-dim observations only
-image_size: 128
-depth: false          # metric depth images
-points: false         # world-frame point images (the vision encoder's point channels)
-zoom: null            # {camera: factor}: that camera's centre crop of 1/factor of its field
-                      # (with a preset too), e.g. 'zoom={front:2,overhead:2}' or +zoom.overhead=2
-progress: true
-keep_arm_contact: false  # an expert episode whose arms touched is refused like a failure
-imports: []           # modules that register tasks, robots or encoders (docs/extending.md)
 
 hydra:
   run:

@@ -61,7 +61,9 @@ def test_accepted_values_and_every_problem_reported_at_once():
             ["steps: expected >= 1", "seeds:"],
             marks=pytest.mark.slow,  # the same rule checker as collect_demos, another start-up
         ),
-        ("collect_demos.py", ["episodes=abc", "tasks=[nope]"], ["episodes:", "tasks:"]),
+        ("collect_demos.py", ["tasks=[nope]", "'zoom=[2]'"], ["tasks:", "zoom:"]),
+        # CollectionConfig's own check, after the recipe's
+        ("collect_demos.py", ["episodes=abc"], ["episodes must be an integer >= 0, got 'abc'"]),
     ],
 )
 def test_recipes_refuse_bad_settings_before_writing_data(tmp_path, recipe, overrides, named):
@@ -103,6 +105,7 @@ DELIBERATE = {
         "store": "an example store, so that the bare command runs after collect_demos",
         "out_dir": "a fresh timestamped folder per run",
     },
+    "collect_demos": {"episodes": "a required field: 100 per task, the paper's count"},
     "evaluate": {
         "device": "the recipe loads the policy onto the CPU unless told (evaluate: where it is)",
         "out_dir": "reports and videos written, to a timestamped folder",
@@ -111,12 +114,16 @@ DELIBERATE = {
 
 
 @pytest.mark.parametrize(
-    "recipe, settings_class",
-    [("train", "TrainSettings"), ("evaluate", "EvalSettings")],
+    "recipe, settings_class, exclude",
+    [
+        ("train", "TrainSettings", ()),
+        ("evaluate", "EvalSettings", ()),
+        ("collect_demos", "CollectionConfig", ("task",)),
+    ],
 )
-def test_a_recipes_yaml_sets_only_what_differs_from_its_dataclass(recipe, settings_class):
+def test_a_recipes_yaml_sets_only_what_differs_from_its_dataclass(recipe, settings_class, exclude):
     module = recipe_module(recipe)
-    defaults = schema_defaults(getattr(module, settings_class), **module.RECIPE_KEYS)
+    defaults = schema_defaults(getattr(module, settings_class), exclude, **module.RECIPE_KEYS)
     written = OmegaConf.to_container(OmegaConf.load(ROOT / "recipes" / "config" / f"{recipe}.yaml"))
     assert written.pop("defaults") == [f"{recipe}_settings", "_self_"]
     written.pop("hydra")
@@ -130,7 +137,8 @@ def test_a_recipes_yaml_sets_only_what_differs_from_its_dataclass(recipe, settin
     with initialize_config_dir(str(ROOT / "recipes" / "config"), version_base=None):
         composed = compose(recipe)
     values = OmegaConf.to_container(composed)
-    for key, value in defaults.items():
-        if key not in written:
-            assert values[key] == (value if value != "???" else values[key]), key
+    plain = OmegaConf.to_container(OmegaConf.create(defaults))  # tuples as lists, as composed
+    for key, value in plain.items():
+        if key not in written and value != "???":
+            assert values[key] == value, key
     assert OmegaConf.is_missing(composed, "checkpoint") == (recipe == "evaluate")
