@@ -24,6 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kstar_rl.keys import GRIPPER_COMMAND, JOINT_POS, JOINT_VEL
+
+# the dense keys discovery reads, in `discover_keyframes`' order (an episode without them
+# needs explicit keyframes)
+KEYFRAME_KEYS = (JOINT_VEL, JOINT_POS, GRIPPER_COMMAND)
+
 
 @dataclass(frozen=True)
 class KeyframeRule:

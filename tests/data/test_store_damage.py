@@ -93,7 +93,7 @@ def test_a_deleted_image_chunk_of_an_unsharded_store_is_found_by_verify(tmp_path
     """Stores written before sharding (one file per frame) are listed by `verify` only:
     opening would list every frame."""
     store = str(tmp_path / "unsharded.zarr")
-    unsharded = mock.patch("kstar_rl.data.zarr_storage.shard_rows", return_value=None)
+    unsharded = mock.patch("kstar_rl.data.store_writing.shard_rows", return_value=None)
     with unsharded, mock.patch("kstar_rl.data.encoding.IMAGE_CHUNK_FRAMES", 1):
         storage = ZarrStorage(store, mode="w", attributes=ATTRIBUTES)
         storage.append_episode(synthetic_episode(np.random.default_rng(0), 20), keyframes=[19])

@@ -200,7 +200,7 @@ def test_replay_buffer_extend_appends_episodes(store_path):
     storage = ZarrStorage(store_path, mode="a", attributes=ATTRIBUTES)
     rb = TensorDictReplayBuffer(storage=storage, writer=EpisodeWriter(), collate_fn=already_batched)
     rng = np.random.default_rng(4)
-    from kstar_rl.data.zarr_storage import _to_tensordict
+    from kstar_rl.data.store_reading import _to_tensordict
 
     for length in (12, 9):
         frames = synthetic_episode(rng, length)
