@@ -14,7 +14,7 @@ from PIL import Image
 
 import kstar_rl  # noqa: F401  (headless rendering default before mujoco loads)
 from kstar_rl.envs import TASKS
-from kstar_rl.envs.experts.pictures import episode_picture
+from kstar_rl.envs.pictures import episode_picture
 
 
 def main():

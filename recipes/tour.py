@@ -22,7 +22,7 @@ from PIL import Image
 
 from kstar_rl.envs import BimanualEnv
 from kstar_rl.envs.experts import make_expert, rollout
-from kstar_rl.envs.experts.pictures import episode_picture
+from kstar_rl.envs.pictures import episode_picture
 from kstar_rl.geometry import matrix_to_quaternion
 from kstar_rl.robots import (
     BimanualIK,
