@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -17,6 +16,20 @@ from kstar_rl.data import ZarrStorage
 from kstar_rl.data.collection import COLLECTED_BY, CollectionConfig, collect
 from kstar_rl.data.fingerprint import store_fingerprint
 from kstar_rl.evaluation import EvaluationReport, evaluate, wilson_interval
+from kstar_rl.experiments import (
+    SUITES,
+    ReproduceSettings,
+    cells,
+    check_keptback_seeds,
+    demonstrations,
+    markdown,
+    run_cell,
+    run_identity,
+    store_path,
+    task_options,
+)
+from kstar_rl.experiments.stores import check_same_store
+from kstar_rl.experiments.suites import merged_model
 from kstar_rl.modules import KStarDiffuser
 from kstar_rl.modules.pretrained import pretrained_tasks
 from kstar_rl.provenance import code_commit
@@ -239,19 +252,11 @@ def test_demo_job_at_tiny_scale(tmp_path):
     ).exists()
 
 
-def reproduce_recipe():
-    """recipes/reproduce.py as a module, to call its steps in-process (no second start-up)."""
-    spec = importlib.util.spec_from_file_location("reproduce", ROOT / "recipes" / "reproduce.py")
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
-    return recipe
-
-
-def reproduce_config(overrides: list[str]):
-    """The recipe's configuration as hydra composes it from the same overrides."""
+def reproduce_settings(overrides: list[str]) -> ReproduceSettings:
+    """recipes/reproduce.py's settings as hydra composes them from the same overrides."""
     base = OmegaConf.load(ROOT / "recipes" / "config" / "reproduce.yaml")
     base.pop("hydra")
-    return OmegaConf.merge(base, OmegaConf.from_dotlist(overrides))
+    return ReproduceSettings.from_config(OmegaConf.merge(base, OmegaConf.from_dotlist(overrides)))
 
 
 @pytest.fixture(scope="module")
@@ -309,21 +314,21 @@ def test_reproduce_at_tiny_scale(reproduced):
     checkpoint = tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed0" / "final.pt"
     trained_at = checkpoint.stat().st_mtime_ns
 
-    # the recipe's own steps, in-process: which cells a run asks for, and a finished cell
-    recipe = reproduce_recipe()
-    cfg = reproduce_config(overrides)
-    _, variant, task, cell_overrides = recipe.cells(cfg)[0]
-    again = recipe.run_cell(cfg, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+    # the recipe's steps (kstar_rl.experiments), in-process: which cells a run asks for, and a
+    # finished cell
+    cfg = reproduce_settings(overrides)
+    _, variant, task, cell_overrides = cells(cfg)[0]
+    again = run_cell(cfg, "main", variant, task, cell_overrides, 0, tmp_path / "out")
     assert again == results[0] and checkpoint.stat().st_mtime_ns == trained_at  # read back
     # kept-back seeds: never the first evaluation's, never another range's file overwritten
     with pytest.raises(ValueError, match=r"keptback_seed=100000 overlaps the first evaluation"):
-        recipe.check_keptback_seeds(reproduce_config([*overrides, "keptback_seed=100000"]))
-    elsewhere = reproduce_config([*overrides, "keptback_seed=300000"])
+        check_keptback_seeds(reproduce_settings([*overrides, "keptback_seed=100000"]))
+    elsewhere = reproduce_settings([*overrides, "keptback_seed=300000"])
     with pytest.raises(ValueError, match=r"holds seeds 200000..200000, but this run asks for "):
-        recipe.run_cell(elsewhere, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+        run_cell(elsewhere, "main", variant, task, cell_overrides, 0, tmp_path / "out")
     with pytest.raises(ValueError, match=r"keptback_seed=0: seeds \[0\] are demonstrations"):
-        recipe.run_cell(
-            reproduce_config([*overrides, "keptback_seed=0"]),
+        run_cell(
+            reproduce_settings([*overrides, "keptback_seed=0"]),
             "main",
             variant,
             task,
@@ -331,16 +336,10 @@ def test_reproduce_at_tiny_scale(reproduced):
             0,
             tmp_path / "out",
         )
-    tabulating = reproduce_config([*overrides, "finished_only=true"])  # nothing trains
-    assert (
-        recipe.run_cell(tabulating, "main", variant, task, cell_overrides, 1, tmp_path / "out")
-        is None
-    )
+    tabulating = reproduce_settings([*overrides, "finished_only=true"])  # nothing trains
+    assert run_cell(tabulating, "main", variant, task, cell_overrides, 1, tmp_path / "out") is None
     assert not (tmp_path / "out" / "main" / "kstar" / "lift_ball" / "seed1").exists()
-    assert (
-        recipe.run_cell(tabulating, "main", variant, task, cell_overrides, 0, tmp_path / "out")
-        == again
-    )
+    assert run_cell(tabulating, "main", variant, task, cell_overrides, 0, tmp_path / "out") == again
     # provenance: each cell records the commit and the store's fingerprint; a store other
     # code collected, or a cell trained on other demonstrations, is refused
 
@@ -350,43 +349,41 @@ def test_reproduce_at_tiny_scale(reproduced):
     assert f"| {code_commit()[:12]} | {store_fingerprint(store)[:12]} |" in table
     stale = {**results[0], "store_fingerprint": "f" * 64}
     with pytest.raises(ValueError, match="was trained on demonstrations with fingerprint ffff"):
-        recipe.check_same_store(cfg, stale, tmp_path / "result.json")
+        check_same_store(cfg, stale, tmp_path / "result.json")
     ZarrStorage(store, mode="a").set_attributes(**{COLLECTED_BY: ["0123abcd"]})
     with pytest.raises(ValueError, match=r"written by other code \(0123abcd; this is"):
-        recipe.demonstrations(cfg, "lift_ball", 2)
-    recipe.demonstrations(
-        reproduce_config([*overrides, "store_from_other_code=true"]), "lift_ball", 2
-    )
-    listed = recipe.markdown({}, [], tabulating, [], ["main / kstar / lift_ball / seed 1"])
+        demonstrations(cfg, "lift_ball", 2)
+    demonstrations(reproduce_settings([*overrides, "store_from_other_code=true"]), "lift_ball", 2)
+    listed = markdown({}, [], tabulating, [], ["main / kstar / lift_ball / seed 1"])
     assert "## Not run\n\n- main / kstar / lift_ball / seed 1" in listed
-    only = recipe.cells(reproduce_config([*overrides, "variants=[dp_ee]"]))
+    only = cells(reproduce_settings([*overrides, "variants=[dp_ee]"]))
     assert [v for _, v, _, _ in only] == ["dp_ee"]
     with pytest.raises(ValueError, match=r"unknown variants \['dpee'\]"):
-        recipe.cells(reproduce_config([*overrides, "variants=[dpee]"]))
-    longer = reproduce_config([*overrides, "steps=5"])
+        cells(reproduce_settings([*overrides, "variants=[dpee]"]))
+    longer = reproduce_settings([*overrides, "steps=5"])
     with pytest.raises(ValueError, match="was trained with steps=4, but this run asks for steps=5"):
-        recipe.run_cell(longer, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+        run_cell(longer, "main", variant, task, cell_overrides, 0, tmp_path / "out")
     # a run-wide model override reaches every cell and is part of what a reused cell matches
-    keypoints = reproduce_config([*overrides, "model.vision.encoder=keypoints"])
-    assert recipe.merged_model(keypoints, {"use_graph": False}) == {
+    keypoints = reproduce_settings([*overrides, "model.vision.encoder=keypoints"])
+    assert merged_model(keypoints, {"use_graph": False}) == {
         "vision": {"encoder": "keypoints"},
         "use_graph": False,
     }
     assert results[0]["model"] == {}
     with pytest.raises(ValueError, match=r"was trained with model=\{\}, but this run asks"):
-        recipe.run_cell(keypoints, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+        run_cell(keypoints, "main", variant, task, cell_overrides, 0, tmp_path / "out")
     # task options (varied start postures): their own store, refused on a cell trained without
-    varied = reproduce_config([*overrides, "task_options={start_posture: 0.3}"])
-    assert recipe.store_path(varied, task, 2).name == "lift_ball_2_start_posture0.3.zarr"
-    assert recipe.task_options(varied) == {"start_posture": 0.3}
+    varied = reproduce_settings([*overrides, "task_options={start_posture: 0.3}"])
+    assert store_path(varied, task, 2).name == "lift_ball_2_start_posture0.3.zarr"
+    assert task_options(varied) == {"start_posture": 0.3}
     with pytest.raises(ValueError, match=r"trained with task_options=\{\}, but this run asks"):
-        recipe.run_cell(varied, "main", variant, task, cell_overrides, 0, tmp_path / "out")
+        run_cell(varied, "main", variant, task, cell_overrides, 0, tmp_path / "out")
     # image mode reads no joint angle as state: the components' "no graph, no kinematics" is
     # the main suite's DP-EE there (one training), and a cell of its own in low-dim mode
-    dp_ee = dict(recipe.SUITES["main"])["dp_ee"]
-    neither = dict(recipe.SUITES["components"])["no graph, no kinematics"]
-    image = reproduce_config([*overrides, "preset=image_cpu"])
-    identity = recipe.run_identity
+    dp_ee = dict(SUITES["main"])["dp_ee"]
+    neither = dict(SUITES["components"])["no graph, no kinematics"]
+    image = reproduce_settings([*overrides, "preset=image_cpu"])
+    identity = run_identity
     assert identity(image, task, neither, 0) == identity(image, task, dp_ee, 0)
     assert identity(cfg, task, neither, 0) != identity(cfg, task, dp_ee, 0)
 
