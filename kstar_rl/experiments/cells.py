@@ -3,6 +3,7 @@ of any suite with the same `run_identity`), refused where this run would train i
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from pathlib import Path
@@ -61,6 +62,20 @@ def finished_twin(settings: ReproduceSettings, identity: tuple, out: Path) -> Pa
     return None
 
 
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One cell x seed: a suite's variant (its ``overrides``) on a task, trained from ``seed``."""
+
+    suite: str
+    variant: str
+    task: str
+    overrides: dict
+    seed: int
+
+    def folder(self, out: Path) -> Path:
+        return cell_folder(out, self.suite, self.variant, self.task, self.seed)
+
+
 def run_cell(
     settings: ReproduceSettings,
     suite: str,
@@ -74,34 +89,27 @@ def run_cell(
     a twin's (`finished_twin`, recorded as ``same_run_as``) since CPU training is
     deterministic. A finished cell evaluated on fewer than ``episodes`` is evaluated again
     (`reevaluate`), not retrained. None for an unfinished cell when ``finished_only``."""
-    folder = cell_folder(out, suite, variant, task, seed)
-    result = reused_result(settings, suite, variant, task, overrides, seed, out, folder)
+    cell = Cell(suite, variant, task, overrides, seed)
+    result = reused_result(settings, cell, out)
     if result is None:
         if settings.finished_only:
             return None
-        result = trained_result(settings, suite, variant, task, overrides, seed, folder)
-    return with_keptback(settings, result, folder, out)
+        result = trained_result(settings, cell, out)
+    return with_keptback(settings, result, cell.folder(out), out)
 
 
-def trained_result(
-    settings: ReproduceSettings,
-    suite: str,
-    variant: str,
-    task: str,
-    overrides: dict,
-    seed: int,
-    folder: Path,
-) -> dict:
+def trained_result(settings: ReproduceSettings, cell: Cell, out: Path) -> dict:
     """Train one cell from its demonstrations and evaluate it (resuming a stopped training)."""
-    demos, overrides = split_demos(settings, overrides)
+    folder = cell.folder(out)
+    demos, overrides = split_demos(settings, cell.overrides)
     policy_name, overrides = split_policy(overrides)
-    store = demonstrations(settings, task, demos)
+    store = demonstrations(settings, cell.task, demos)
     log.info(
         "%s / %s / %s seed %d: training %d steps into %s",
-        suite,
-        variant,
-        task,
-        seed,
+        cell.suite,
+        cell.variant,
+        cell.task,
+        cell.seed,
         settings.steps,
         folder,
     )
@@ -113,7 +121,7 @@ def trained_result(
         steps=settings.steps,
         batch_size=settings.batch_size,
         warmup_steps=min(500, settings.steps // 10),
-        seed=seed,
+        seed=cell.seed,
         resume="latest",
         progress=settings.progress,
         eval_every=settings.eval_every,
@@ -126,10 +134,10 @@ def trained_result(
     )
     trained = train(train_settings)
     result = {
-        **evaluation(settings, task, Path(trained["checkpoint"]), folder),
-        "suite": suite,
-        "variant": variant,
-        "seed": seed,
+        **evaluation(settings, cell.task, Path(trained["checkpoint"]), folder),
+        "suite": cell.suite,
+        "variant": cell.variant,
+        "seed": cell.seed,
         "demos": demos,
         **{key: getattr(settings, key) for key in TRAINING_KEYS},
         "uses_kinematics": bool(train_settings.model_config("panda", 1).use_kinematics),
@@ -140,18 +148,10 @@ def trained_result(
     return result
 
 
-def reused_result(
-    settings: ReproduceSettings,
-    suite: str,
-    variant: str,
-    task: str,
-    overrides: dict,
-    seed: int,
-    out: Path,
-    folder: Path,
-) -> dict | None:
+def reused_result(settings: ReproduceSettings, cell: Cell, out: Path) -> dict | None:
     """The cell's own finished result, or its deterministic twin's copied under its name; a
     result on fewer than ``episodes`` is evaluated again; None when the cell must train."""
+    folder = cell.folder(out)
     result_file = folder / "result.json"
     if result_file.exists():
         result = json.loads(result_file.read_text())
@@ -161,7 +161,8 @@ def reused_result(
             return result
         if not result.get("same_run_as"):
             return reevaluate(settings, folder, result)
-    twin = finished_twin(settings, run_identity(settings, task, overrides, seed), out)
+    identity = run_identity(settings, cell.task, cell.overrides, cell.seed)
+    twin = finished_twin(settings, identity, out)
     if twin is None:
         return None
     origin = json.loads(twin.read_text()).get("same_run_as") or str(twin.parent.relative_to(out))
@@ -171,7 +172,7 @@ def reused_result(
     check_same_store(settings, result, trained / "result.json")
     if result["episodes"] < settings.episodes:
         result = reevaluate(settings, trained, result)
-    result.update(suite=suite, variant=variant, same_run_as=origin)
+    result.update(suite=cell.suite, variant=cell.variant, same_run_as=origin)
     folder.mkdir(parents=True, exist_ok=True)
     result_file.write_text(json.dumps(result, indent=1))
     return result
