@@ -350,10 +350,13 @@ def test_reproduce_at_tiny_scale(reproduced):
     stale = {**results[0], "store_fingerprint": "f" * 64}
     with pytest.raises(ValueError, match="was trained on demonstrations with fingerprint ffff"):
         check_same_store(cfg, stale, tmp_path / "result.json")
+    collected_by = ZarrStorage(store).attributes[COLLECTED_BY]
     ZarrStorage(store, mode="a").set_attributes(**{COLLECTED_BY: ["0123abcd"]})
     with pytest.raises(ValueError, match=r"written by other code \(0123abcd; this is"):
         demonstrations(cfg, "lift_ball", 2)
     demonstrations(reproduce_settings([*overrides, "store_from_other_code=true"]), "lift_ball", 2)
+    # this code's store again: the next test's suite trains new cells on it
+    ZarrStorage(store, mode="a").set_attributes(**{COLLECTED_BY: collected_by})
     listed = markdown({}, [], tabulating, [], ["main / kstar / lift_ball / seed 1"])
     assert "## Not run\n\n- main / kstar / lift_ball / seed 1" in listed
     only = cells(reproduce_settings([*overrides, "variants=[dp_ee]"]))
