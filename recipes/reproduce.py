@@ -56,8 +56,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import hydra
 from omegaconf import DictConfig, OmegaConf
 
+from kstar_rl.envs.experts import EXPERTS
 from kstar_rl.experiments import (
-    SETTINGS,
+    SUITES,
     ReproduceSettings,
     aggregate,
     cells,
@@ -66,11 +67,49 @@ from kstar_rl.experiments import (
     plots,
     run_cell,
 )
-from kstar_rl.recipe_settings import check_settings, exits_on_bad_settings
+from kstar_rl.recipe_settings import (
+    COUNT,
+    FLAG,
+    IMPORTS,
+    Setting,
+    check_settings,
+    exits_on_bad_settings,
+)
+from kstar_rl.training import PRESETS
 
 # Hydra sends it (and kstar_rl.experiments' loggers) to the console and to
 # <out_dir>/reproduce.log, a line at a time
 log = logging.getLogger("reproduce")
+
+
+# recipes/config/reproduce.yaml's keys (`ReproduceSettings`' fields), each with its rule
+SETTINGS = {
+    "imports": IMPORTS,
+    "suite": Setting(str, choices=[*SUITES, "all"]),
+    "preset": Setting(str, choices=sorted(PRESETS)),
+    "variants": Setting(list, item=str, nullable=True),
+    "tasks": Setting(list, item=str, choices=lambda: sorted(EXPERTS)),
+    "seeds": Setting(list, item=int, minimum=0),
+    "demos": COUNT,
+    "steps": COUNT,
+    "batch_size": COUNT,
+    "episodes": COUNT,
+    "keptback_seed": Setting(int, minimum=0, nullable=True),
+    "finished_only": FLAG,
+    "store_from_other_code": FLAG,
+    "eval_every": Setting(int, minimum=0),
+    "eval_episodes": COUNT,
+    "eval_videos": Setting(int, minimum=0),
+    "workers": COUNT,
+    "anchor_last": FLAG,
+    "joint_target": Setting(str, choices=["label", "measured"]),
+    "start_weight": Setting(float),
+    "task_options": Setting(dict),
+    "progress": FLAG,
+    "data_dir": Setting(str),
+    "out_dir": Setting(str),
+    "model": Setting(dict),
+}
 
 
 @hydra.main(config_path="config", config_name="reproduce", version_base=None)

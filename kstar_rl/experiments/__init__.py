@@ -1,6 +1,6 @@
 """The paper's experiments at CPU scale, as `recipes/reproduce.py` runs them.
 
-- `kstar_rl.experiments.settings`: a run's settings (`ReproduceSettings`) and their rules.
+- `kstar_rl.experiments.settings`: a run's settings (`ReproduceSettings`).
 - `kstar_rl.experiments.suites`: the suites of variants (`SUITES`), the paper's numbers, the
   cells a run asks for (`cells`) and what decides a cell's training (`run_identity`).
 - `kstar_rl.experiments.stores`: a cell's demonstration store and its provenance checks.
@@ -15,7 +15,7 @@
 from kstar_rl.experiments.cells import TRAINING_KEYS, run_cell
 from kstar_rl.experiments.evaluations import check_keptback_seeds
 from kstar_rl.experiments.plots import plots
-from kstar_rl.experiments.settings import SETTINGS, ReproduceSettings
+from kstar_rl.experiments.settings import ReproduceSettings
 from kstar_rl.experiments.stores import demonstrations, store_path, task_options
 from kstar_rl.experiments.suites import PAPER_ABLATIONS, PAPER_MAIN, SUITES, cells, run_identity
 from kstar_rl.experiments.tables import aggregate, markdown
@@ -23,7 +23,6 @@ from kstar_rl.experiments.tables import aggregate, markdown
 __all__ = [
     "PAPER_ABLATIONS",
     "PAPER_MAIN",
-    "SETTINGS",
     "SUITES",
     "TRAINING_KEYS",
     "ReproduceSettings",

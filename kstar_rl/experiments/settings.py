@@ -1,5 +1,5 @@
-"""A reproduction run's settings: the rules `recipes/reproduce.py` checks them by, and the frozen
-`ReproduceSettings` the cells, stores and tables read them from."""
+"""A reproduction run's settings, as the cells, stores and tables read them: `ReproduceSettings`
+(recipes/reproduce.py checks the composed config by its rules first)."""
 
 from __future__ import annotations
 
@@ -9,46 +9,12 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from kstar_rl.envs.experts import EXPERTS
-from kstar_rl.experiments.suites import SUITES
-from kstar_rl.recipe_settings import COUNT, FLAG, IMPORTS, Setting
-from kstar_rl.training import PRESETS
-
-# recipes/config/reproduce.yaml's keys, each with its rule (`kstar_rl.recipe_settings`)
-SETTINGS = {
-    "imports": IMPORTS,
-    "suite": Setting(str, choices=[*SUITES, "all"]),
-    "preset": Setting(str, choices=sorted(PRESETS)),
-    "variants": Setting(list, item=str, nullable=True),
-    "tasks": Setting(list, item=str, choices=lambda: sorted(EXPERTS)),
-    "seeds": Setting(list, item=int, minimum=0),
-    "demos": COUNT,
-    "steps": COUNT,
-    "batch_size": COUNT,
-    "episodes": COUNT,
-    "keptback_seed": Setting(int, minimum=0, nullable=True),
-    "finished_only": FLAG,
-    "store_from_other_code": FLAG,
-    "eval_every": Setting(int, minimum=0),
-    "eval_episodes": COUNT,
-    "eval_videos": Setting(int, minimum=0),
-    "workers": COUNT,
-    "anchor_last": FLAG,
-    "joint_target": Setting(str, choices=["label", "measured"]),
-    "start_weight": Setting(float),
-    "task_options": Setting(dict),
-    "progress": FLAG,
-    "data_dir": Setting(str),
-    "out_dir": Setting(str),
-    "model": Setting(dict),
-}
-
 
 @dataclasses.dataclass(frozen=True)
 class ReproduceSettings:
     """One reproduction run's settings as plain Python values (lists and dicts, never Hydra's
     containers). recipes/config/reproduce.yaml gives their defaults and explains each (the
-    fields are its keys, one rule each in `SETTINGS`); build one with `from_config`."""
+    fields are its keys); build one with `from_config`."""
 
     suite: str
     preset: str

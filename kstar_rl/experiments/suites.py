@@ -11,13 +11,10 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
 
+from kstar_rl.experiments.settings import ReproduceSettings
 from kstar_rl.modules import KStarConfig
 from kstar_rl.modules.policies import POLICIES
-
-if TYPE_CHECKING:
-    from kstar_rl.experiments.settings import ReproduceSettings
 
 
 def config_changes(variant: Callable[[KStarConfig], KStarConfig]) -> dict:

@@ -12,7 +12,6 @@ import pytest
 from omegaconf import OmegaConf
 
 from kstar_rl.experiments import (
-    SETTINGS,
     SUITES,
     ReproduceSettings,
     aggregate,
@@ -38,9 +37,9 @@ def settings(*overrides: str) -> ReproduceSettings:
     return ReproduceSettings.from_config(OmegaConf.merge(base, OmegaConf.from_dotlist(overrides)))
 
 
-def test_the_settings_are_the_config_s_keys_each_with_a_rule():
+def test_the_settings_are_the_config_s_keys():
     keys = set(OmegaConf.load(CONFIG)) - {"hydra"}
-    assert {f.name for f in dataclasses.fields(ReproduceSettings)} == keys == set(SETTINGS)
+    assert {f.name for f in dataclasses.fields(ReproduceSettings)} == keys
     run = settings("tasks=[push_box]", "model.use_graph=false", "unknown=1")
     assert run.tasks == ["push_box"] and type(run.tasks) is list  # plain Python, not Hydra's
     assert run.model == {"use_graph": False} and not hasattr(run, "unknown")
