@@ -308,8 +308,8 @@ class KStarConfig:
         """Fields this configuration never reads: changing one changes neither the network nor
         what it observes (image mode feeds no joint angle to its state encoder, low-dim mode
         builds no vision encoder, the graph's and the joint head's widths act only while they
-        are on). `kstar_rl.experiments.suites.run_identity` leaves them out of a cell's identity, so two names for
-        one policy train once."""
+        are on). `kstar_rl.experiments.suites.run_identity` leaves them out of a cell's
+        identity, so two names for one policy train once."""
         inert = {"vision"} if self.observation_mode == "low_dim" else {"joint_state"}
         if not self.use_graph:
             inert |= {"graph_encoder", "graph_layers", "graph_hidden", "inter_arm_edges"}
