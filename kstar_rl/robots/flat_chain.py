@@ -139,7 +139,9 @@ class FlatChain:
         }
         self._tables = {
             "torch": tables,  # the same constants for NumPy: small batches on the CPU, no grad
-            "numpy": {k: None if v is None else v.cpu().numpy() for k, v in tables.items()},
+            # own copies, not views of the tensors' memory: a collector that moves the
+            # policy's tensors into shared memory frees their old storage under a view
+            "numpy": {k: None if v is None else v.cpu().numpy().copy() for k, v in tables.items()},
         }
         self.n_inputs = len(joints)
 

@@ -54,3 +54,20 @@ def test_refuses_unknown_joints(robot):
     fk = Kinematics(robot)
     with pytest.raises(ValueError, match="no joints \\['elbow_of_a_third_arm'\\]"):
         FlatChain(fk.chain, ["elbow_of_a_third_arm"], [robot.arms[robot.arm_names[0]].tcp_frame])
+
+
+def test_numpy_tables_survive_the_torch_tables_moving_to_shared_memory(robot):
+    """A collector that shares the policy's tensors (MultiSyncCollector) moves their storage;
+    NumPy views of it would then read freed memory (garbage joint indices, once seen as an
+    IndexError in every multisync evaluation)."""
+    fk = Kinematics(robot, torch.float64)
+    tables = fk.flat._tables
+    for name, array in tables["numpy"].items():
+        if array is not None:
+            assert not np.may_share_memory(array, tables["torch"][name].numpy()), name
+    q = configurations(robot, 5, torch.float64)
+    expected = fk.flat(q)
+    for tensor in tables["torch"].values():
+        if tensor is not None:
+            tensor.share_memory_()
+    torch.testing.assert_close(torch.as_tensor(fk.flat.numpy(q.numpy())), expected)
