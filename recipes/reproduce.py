@@ -68,47 +68,25 @@ from kstar_rl.experiments import (
     run_cell,
 )
 from kstar_rl.recipe_settings import (
-    COUNT,
-    FLAG,
     IMPORTS,
     Setting,
+    SettingsError,
     check_settings,
     exits_on_bad_settings,
+    register_schema,
 )
-from kstar_rl.training import PRESETS
 
 # Hydra sends it (and kstar_rl.experiments' loggers) to the console and to
 # <out_dir>/reproduce.log, a line at a time
 log = logging.getLogger("reproduce")
 
 
-# recipes/config/reproduce.yaml's keys (`ReproduceSettings`' fields), each with its rule
+register_schema("reproduce_settings", ReproduceSettings)  # every default and value check
+# what only the recipe checks (its task names count a plugin's, once ``imports`` loaded it)
 SETTINGS = {
     "imports": IMPORTS,
-    "suite": Setting(str, choices=[*SUITES, "all"]),
-    "preset": Setting(str, choices=sorted(PRESETS)),
-    "variants": Setting(list, item=str, nullable=True),
     "tasks": Setting(list, item=str, choices=lambda: sorted(EXPERTS)),
-    "seeds": Setting(list, item=int, minimum=0),
-    "demos": COUNT,
-    "steps": COUNT,
-    "batch_size": COUNT,
-    "episodes": COUNT,
-    "keptback_seed": Setting(int, minimum=0, nullable=True),
-    "finished_only": FLAG,
-    "store_from_other_code": FLAG,
-    "eval_every": Setting(int, minimum=0),
-    "eval_episodes": COUNT,
-    "eval_videos": Setting(int, minimum=0),
-    "workers": COUNT,
-    "anchor_last": FLAG,
-    "joint_target": Setting(str, choices=["label", "measured"]),
-    "start_weight": Setting(float),
-    "task_options": Setting(dict),
-    "progress": FLAG,
-    "data_dir": Setting(str),
-    "out_dir": Setting(str),
-    "model": Setting(dict),
+    "suite": Setting(str, choices=[*SUITES, "all"]),
 }
 
 
@@ -116,7 +94,10 @@ SETTINGS = {
 @exits_on_bad_settings
 def main(cfg: DictConfig) -> None:
     check_settings(OmegaConf.to_container(cfg, resolve=True), SETTINGS, "reproduce")
-    settings = ReproduceSettings.from_config(cfg)
+    try:
+        settings = ReproduceSettings.from_config(cfg)
+    except (TypeError, ValueError) as error:  # the dataclass's own checks, refused alike
+        raise SettingsError(f"reproduce: bad settings\n  {error}") from error
     cells(settings)  # unknown suites and variants, before anything is collected
     check_keptback_seeds(settings)
     out = Path(settings.out_dir)

@@ -31,15 +31,16 @@ CONFIG = ROOT / "recipes" / "config" / "reproduce.yaml"
 
 
 def settings(*overrides: str) -> ReproduceSettings:
-    """recipes/config/reproduce.yaml's settings under ``overrides`` (as hydra composes them)."""
-    base = OmegaConf.load(CONFIG)
-    base.pop("hydra")
-    return ReproduceSettings.from_config(OmegaConf.merge(base, OmegaConf.from_dotlist(overrides)))
+    """The recipe's settings under ``overrides`` (its yaml sets nothing beyond the defaults)."""
+    return ReproduceSettings.from_overrides(*overrides)
 
 
-def test_the_settings_are_the_config_s_keys():
-    keys = set(OmegaConf.load(CONFIG)) - {"hydra"}
-    assert {f.name for f in dataclasses.fields(ReproduceSettings)} == keys
+def test_the_settings_are_plain_checked_values():
+    assert set(OmegaConf.load(CONFIG)) == {"defaults", "hydra"}  # nothing beyond the schema
+    with pytest.raises(ValueError, match="steps must be an integer >= 1, got -5"):
+        settings("steps=-5")
+    with pytest.raises(ValueError, match=r"joint_target must be one of \('label', 'measured'\)"):
+        settings("joint_target=measure")
     run = settings("tasks=[push_box]", "model.use_graph=false", "unknown=1")
     assert run.tasks == ["push_box"] and type(run.tasks) is list  # plain Python, not Hydra's
     assert run.model == {"use_graph": False} and not hasattr(run, "unknown")

@@ -57,8 +57,8 @@ def test_accepted_values_and_every_problem_reported_at_once():
     [
         pytest.param(
             "reproduce.py",
-            ["steps=-5", "'seeds=[a]'"],
-            ["steps: expected >= 1", "seeds:"],
+            ["steps=-5", "'tasks=[nope]'"],
+            ["tasks: expected one of"],
             marks=pytest.mark.slow,  # the same rule checker as collect_demos, another start-up
         ),
         ("collect_demos.py", ["tasks=[nope]", "'zoom=[2]'"], ["tasks:", "zoom:"]),
@@ -105,6 +105,7 @@ DELIBERATE = {
         "store": "an example store, so that the bare command runs after collect_demos",
         "out_dir": "a fresh timestamped folder per run",
     },
+    "reproduce": {},
     "collect_demos": {"episodes": "a required field: 100 per task, the paper's count"},
     "evaluate": {
         "device": "the recipe loads the policy onto the CPU unless told (evaluate: where it is)",
@@ -119,11 +120,14 @@ DELIBERATE = {
         ("train", "TrainSettings", ()),
         ("evaluate", "EvalSettings", ()),
         ("collect_demos", "CollectionConfig", ("task",)),
+        ("reproduce", "ReproduceSettings", ()),
     ],
 )
 def test_a_recipes_yaml_sets_only_what_differs_from_its_dataclass(recipe, settings_class, exclude):
     module = recipe_module(recipe)
-    defaults = schema_defaults(getattr(module, settings_class), exclude, **module.RECIPE_KEYS)
+    defaults = schema_defaults(
+        getattr(module, settings_class), exclude, **getattr(module, "RECIPE_KEYS", {})
+    )
     written = OmegaConf.to_container(OmegaConf.load(ROOT / "recipes" / "config" / f"{recipe}.yaml"))
     assert written.pop("defaults") == [f"{recipe}_settings", "_self_"]
     written.pop("hydra")
@@ -141,4 +145,5 @@ def test_a_recipes_yaml_sets_only_what_differs_from_its_dataclass(recipe, settin
     for key, value in plain.items():
         if key not in written and value != "???":
             assert values[key] == value, key
-    assert OmegaConf.is_missing(composed, "checkpoint") == (recipe == "evaluate")
+    if recipe == "evaluate":
+        assert OmegaConf.is_missing(composed, "checkpoint")  # required, no default

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 
 from kstar_rl.checkpoints import load_checkpoint, load_policy
 from kstar_rl.data import ZarrStorage
@@ -254,9 +253,7 @@ def test_demo_job_at_tiny_scale(tmp_path):
 
 def reproduce_settings(overrides: list[str]) -> ReproduceSettings:
     """recipes/reproduce.py's settings as hydra composes them from the same overrides."""
-    base = OmegaConf.load(ROOT / "recipes" / "config" / "reproduce.yaml")
-    base.pop("hydra")
-    return ReproduceSettings.from_config(OmegaConf.merge(base, OmegaConf.from_dotlist(overrides)))
+    return ReproduceSettings.from_overrides(*overrides)
 
 
 @pytest.fixture(scope="module")
