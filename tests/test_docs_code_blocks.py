@@ -24,7 +24,10 @@ DOCUMENTS = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "doc
 # (document, first line of the block's code) -> {text in the block: what runs instead}
 SMALL = {
     # one worker here; two spawned workers (what the block's guard is for) under test-all
-    ("docs/api.md", "import torch"): {"episodes=20, workers=2": "episodes=1, workers=1"},
+    ("docs/api.md", "import torch"): {
+        "EvalSettings(workers=2,": "EvalSettings(workers=1,",
+        '"lift_ball", 20, settings': '"lift_ball", 1, settings',
+    },
     ("docs/policy.md", "from kstar_rl.data.collection import CollectionConfig, collect"): {
         '"lift_ball", 100, seen': '"lift_ball", 1, seen',
         'preset="image_cpu", device="auto"': (
@@ -143,6 +146,6 @@ def test_the_readme_parts_block_runs_with_spawned_workers(project, tmp_path):
     the script, which its ``__main__`` guard makes safe."""
     key = ("docs/api.md", "import torch")
     blocks = [b for b in code_blocks() if (b[0], b[2].strip().splitlines()[0]) == key]
-    swaps = {key: {"episodes=20, workers=2": "episodes=2, workers=2"}}
+    swaps = {key: {'"lift_ball", 20, settings': '"lift_ball", 2, settings'}}
     failures = run_blocks(project, blocks, tmp_path, swaps)
     assert not failures, "\n\n".join(f"{name}\n{trace}" for name, trace in failures.items())
