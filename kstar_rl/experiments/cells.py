@@ -120,7 +120,7 @@ def trained_result(settings: ReproduceSettings, cell: Cell, out: Path) -> dict:
         out_dir=str(folder),
         steps=settings.steps,
         batch_size=settings.batch_size,
-        warmup_steps=min(500, settings.steps // 10),
+        warmup_steps=settings.warmup_steps,
         seed=cell.seed,
         resume="latest",
         progress=settings.progress,

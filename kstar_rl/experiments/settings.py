@@ -62,6 +62,12 @@ class ReproduceSettings:
     model: dict = field(default_factory=dict)
     imports: list[str] = field(default_factory=list)  # modules that register tasks or robots
 
+    @property
+    def warmup_steps(self) -> int:
+        """The learning-rate warmup of every cell: a tenth of the run, at most the presets' 500
+        (the presets' own warmups are sized for their 6k-150k steps, not a table's 3k)."""
+        return min(500, self.steps // 10)
+
     def __post_init__(self):
         counts = ("demos", "steps", "batch_size", "episodes", "eval_episodes", "workers")
         for name in counts:
