@@ -20,6 +20,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
 from kstar_rl.plugins import load_plugins
@@ -140,8 +141,6 @@ def register_schema(
     recipe's yaml to start from (``defaults: [<name>, _self_]``). Every key is typed ``Any``:
     the values are checked by the dataclass and `check_settings`, whose errors name the
     setting, not by OmegaConf; a key neither has is refused by Hydra."""
-    from hydra.core.config_store import ConfigStore
-
     defaults = schema_defaults(settings_class, exclude, **recipe_keys)
     fields = [
         (key, Any, dataclasses.field(default_factory=lambda v=value: _plain(v)))

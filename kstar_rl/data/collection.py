@@ -28,6 +28,7 @@ from kstar_rl.keys import SELF_COLLISION
 from kstar_rl.observation import PolicyObservation
 from kstar_rl.provenance import code_commit
 from kstar_rl.ray_cluster import connect
+from kstar_rl.setting_checks import check_integers
 
 BACKENDS = ("local", "ray")
 MAX_ROUNDS = 100  # give up when this many rounds of seeds commit nothing new
@@ -62,10 +63,9 @@ class CollectionConfig:
         object.__setattr__(self, "task_options", pairs)
         object.__setattr__(self, "cameras", tuple(self.cameras))
         check_task_options(self.task, dict(pairs))
-        for name, least in (("episodes", 0), ("first_seed", 0), ("workers", 1), ("image_size", 8)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < least:
-                raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")
+        check_integers(self, ("episodes", "first_seed"), 0)
+        check_integers(self, ("workers",), 1)
+        check_integers(self, ("image_size",), 8)
         unknown = [c for c in self.cameras if c not in CAMERAS]
         if unknown:
             raise ValueError(f"cameras {unknown} are not the scene's; expected some of {CAMERAS}")

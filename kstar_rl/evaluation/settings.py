@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from kstar_rl.evaluation.report import EVAL_SEED_OFFSET
 from kstar_rl.modules.config import SAMPLERS
+from kstar_rl.setting_checks import check_integers
 
 COLLECTORS = ("sync", "multisync")
 BACKENDS = ("local", "ray")
@@ -40,14 +41,9 @@ class EvalSettings:
     address: str | None = None  # with backend="ray": a cluster (None: RAY_ADDRESS or local)
 
     def __post_init__(self):
-        counts = {"n_execute": self.n_execute, "workers": self.workers}
-        for name, value in {**counts, "steps": self.steps}.items():
-            if value is not None and (not _is_int(value) or value < 1):
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        for name in ("first_seed", "video_episodes"):
-            value = getattr(self, name)
-            if not _is_int(value) or value < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        check_integers(self, ("n_execute", "workers"), 1)
+        check_integers(self, ("steps",), 1, nullable=True)
+        check_integers(self, ("first_seed", "video_episodes"), 0)
         if self.ensemble is not None and not (
             isinstance(self.ensemble, int | float) and self.ensemble >= 0
         ):
@@ -66,7 +62,3 @@ class EvalSettings:
 
     def replace(self, **changes) -> EvalSettings:
         return dataclasses.replace(self, **changes)
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)

@@ -11,9 +11,9 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
+from kstar_rl.data.windows import JOINT_TARGETS
+from kstar_rl.setting_checks import check_integers
 from kstar_rl.training import PRESETS
-
-JOINT_TARGETS = ("label", "measured")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,16 +70,14 @@ class ReproduceSettings:
 
     def __post_init__(self):
         counts = ("demos", "steps", "batch_size", "episodes", "eval_episodes", "workers")
-        for name in counts:
-            _check_int(name, getattr(self, name), 1)
-        for name in ("eval_every", "eval_videos"):
-            _check_int(name, getattr(self, name), 0)
-        if self.keptback_seed is not None:
-            _check_int("keptback_seed", self.keptback_seed, 0)
+        check_integers(self, counts, 1)
+        check_integers(self, ("eval_every", "eval_videos"), 0)
+        check_integers(self, ("keptback_seed",), 0, nullable=True)
         if not isinstance(self.seeds, list) or not self.seeds:
             raise ValueError(f"seeds must be a non-empty list of integers, got {self.seeds!r}")
-        for seed in self.seeds:
-            _check_int("seeds", seed, 0)
+        bad = [s for s in self.seeds if isinstance(s, bool) or not isinstance(s, int) or s < 0]
+        if bad:
+            raise ValueError(f"seeds must be integers >= 0, got {bad[0]!r}")
         if self.preset not in PRESETS:
             raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {self.preset!r}")
         if self.joint_target not in JOINT_TARGETS:
@@ -113,8 +111,3 @@ class ReproduceSettings:
         as the recipe's command line gives them."""
         defaults = OmegaConf.create(dataclasses.asdict(cls()))
         return cls.from_config(OmegaConf.merge(defaults, OmegaConf.from_dotlist(list(overrides))))
-
-
-def _check_int(name: str, value: Any, least: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < least:
-        raise ValueError(f"{name} must be an integer >= {least}, got {value!r}")

@@ -18,6 +18,7 @@ from kstar_rl.data.windows import ACTION_SOURCES, JOINT_TARGETS
 from kstar_rl.devices import PRECISIONS, resolve_device
 from kstar_rl.modules import KStarConfig
 from kstar_rl.modules.policies import POLICIES, policy
+from kstar_rl.setting_checks import check_integers
 from kstar_rl.training.trackers import TRACKERS
 
 
@@ -107,21 +108,14 @@ class TrainSettings:
         for name in PRESET_FIELDS:
             if getattr(self, name) is None:
                 setattr(self, name, getattr(preset, name))
-        for name in ("steps", "batch_size", "log_every", "checkpoint_every", "grad_accumulation"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        for name in (
-            "warmup_steps",
-            "eval_every",
-            "eval_episodes",
-            "eval_videos",
-            "validation_episodes",
-            "prefetch",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        counts = ("steps", "batch_size", "log_every", "checkpoint_every", "grad_accumulation")
+        check_integers(self, counts, 1)
+        check_integers(
+            self,
+            ("warmup_steps", "eval_every", "eval_episodes", "eval_videos", "validation_episodes",
+             "prefetch"),
+            0,
+        )  # fmt: skip
         for name, positive in (("lr", True), ("weight_decay", False)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
