@@ -57,10 +57,10 @@ class KStarActor(TensorDictModuleBase):
         ``n_execute`` must be 1.
     threads: intra-op CPU threads while sampling (None: one for up to ``small_batch`` rows,
         torch's setting above that).
-    compile: DDIM sampling through one `torch.compile`d denoising step (the step index a
-        tensor, so one compile serves every step; seconds on first use per batch shape). On
-        the 2-core CPU a step is 1.4x faster alone and a keyframe within noise of eager
-        (docs/performance.md); meant for machines where per-op overhead dominates more.
+    compile: DDIM sampling through one `torch.compile`d graph of the whole keyframe call
+        (the network, the chain and the decoding: `compiled_keyframes`), compiled on first
+        use per batch shape and step count (about a minute on the 2-core CPU); the keyframe
+        is then faster by what per-operation overhead cost (docs/performance.md).
     """
 
     small_batch = 8

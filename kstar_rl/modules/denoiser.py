@@ -84,21 +84,9 @@ class ChunkDenoiser(nn.Module):
         ]
         return [list(step) for step in zip(*per_block, strict=True)]
 
-    def prepare_stacked(self, condition: torch.Tensor, step_embeddings: torch.Tensor):
-        """`prepare` as two tensors ``[S, blocks, B, hidden]`` (scales, shifts), for a step
-        indexed by a tensor (`denoise_stacked`)."""
-        scales, betas = zip(*self._film_steps(condition, step_embeddings), strict=True)
-        return torch.stack(scales, 1), torch.stack(betas, 1)
-
     def denoise(self, noisy: torch.Tensor, k: int, prepared: list[list]) -> torch.Tensor:
         """The noise prediction at the k-th prepared step."""
         return self._modulated(noisy, prepared[k])
-
-    def denoise_stacked(self, noisy, k: torch.Tensor, scales, betas) -> torch.Tensor:
-        """`denoise` at the step a 1-element tensor ``k`` selects in `prepare_stacked`'s
-        tensors (`index_select`: a traced operation, where ``scales[k]`` would read k out)."""
-        film = zip(scales.index_select(0, k)[0], betas.index_select(0, k)[0], strict=True)
-        return self._modulated(noisy, film)
 
     def _modulated(self, noisy: torch.Tensor, film) -> torch.Tensor:
         x = self.inp(noisy.flatten(1))

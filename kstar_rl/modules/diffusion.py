@@ -13,8 +13,6 @@ bookkeeping per call, half of a CPU denoising step (docs/performance.md).
 
 from __future__ import annotations
 
-import functools
-import weakref
 from collections.abc import Callable
 
 import torch
@@ -57,8 +55,8 @@ class DDIMUpdate:
         )
 
     def table(self, device: torch.device | str = "cpu") -> torch.Tensor:
-        """``[S, 4]`` the coefficients, indexed by a step tensor in `ddim_step` (built once
-        per device)."""
+        """``[S, 4]`` the coefficients as one tensor, `ddim_chain`'s (built once per
+        device)."""
         tables = self.__dict__.setdefault("_tables", {})
         key = str(device)
         if key not in tables:
@@ -81,24 +79,13 @@ def ddim_arithmetic(output, sample, coefficients, epsilon: bool, clip: float | N
     return root_alpha_prev * original + direction * noise
 
 
-def ddim_step(denoiser, x, k, scales, betas, table, epsilon: bool, clip: float | None):
-    """One denoising step and its DDIM update with the step index a tensor ``k`` ``[1]``: a compiled
-    copy serves every step of a chain without recompiling (`KStarActor(compile=True)`)."""
-    output = denoiser.denoise_stacked(x, k, scales, betas)
-    return ddim_arithmetic(output, x, table.index_select(0, k)[0].unbind(-1), epsilon, clip)
-
-
-_COMPILED_STEPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def compiled_ddim_step(denoiser):
-    """`ddim_step` bound to ``denoiser`` under `torch.compile`, built once per denoiser (the
-    module bound, not passed per call: guards on a module argument cost what the step saves)."""
-    if denoiser not in _COMPILED_STEPS:
-        _COMPILED_STEPS[denoiser] = torch.compile(
-            functools.partial(ddim_step, denoiser), dynamic=False
-        )
-    return _COMPILED_STEPS[denoiser]
+def ddim_chain(denoise, x: torch.Tensor, table: torch.Tensor, epsilon: bool, clip):
+    """The deterministic DDIM chain from the noise ``x`` on `DDIMUpdate.table`'s coefficients
+    ``[S, 4]``, ``denoise(x, k)`` the k-th step's prediction, clipped to [-1, 1]: tensors and
+    Python alone, so `torch.compile` traces it whole (`compiled_keyframes`)."""
+    for k in range(table.shape[0]):
+        x = ddim_arithmetic(denoise(x, k), x, table[k].unbind(-1), epsilon, clip)
+    return x.clamp(-1, 1)
 
 
 class ChunkDiffusion:
@@ -176,20 +163,6 @@ class ChunkDiffusion:
         if steps not in self._ddim_updates:
             self._ddim_updates[steps] = DDIMUpdate(self.sampler("ddim", steps))
         return self._ddim_updates[steps]
-
-    @torch.inference_mode()
-    def sample_stacked(self, denoiser, scales, betas, shape, steps, step=None, generator=None):
-        """The DDIM chain on the denoiser's stacked modulation (`ChunkDenoiser.prepare_stacked`)
-        through ``step(x, k, scales, betas, table, epsilon, clip)``: `ddim_step` bound to
-        ``denoiser`` (default) or its compiled copy (`compiled_ddim_step`)."""
-        step = step or functools.partial(ddim_step, denoiser)
-        update = self.ddim_update(steps)
-        table = update.table(scales.device)
-        x = randn_tensor(shape, generator=generator, device=scales.device)
-        epsilon = update.prediction_type == "epsilon"
-        for k in torch.arange(steps, device=scales.device).unsqueeze(1):  # [1] each
-            x = step(x, k, scales, betas, table, epsilon, update.clip)
-        return x.clamp(-1, 1)
 
     def timesteps(self, kind: str, steps: int) -> torch.Tensor:
         return self.sampler(kind, steps).timesteps

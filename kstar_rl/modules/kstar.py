@@ -17,11 +17,14 @@ The module follows ``.to(device)`` everywhere, the forward kinematics included.
 
 from __future__ import annotations
 
+import functools
+import weakref
 from typing import NamedTuple
 
 import numpy as np
 import torch
 from tensordict import TensorDictBase
+from diffusers.utils.torch_utils import randn_tensor
 from torch import nn
 
 from kstar_rl.keys import (
@@ -42,7 +45,7 @@ from kstar_rl.keys import (
 from kstar_rl.modules.action_codec import ActionCodec
 from kstar_rl.modules.config import KStarConfig
 from kstar_rl.modules.denoiser import ChunkDenoiser
-from kstar_rl.modules.diffusion import ChunkDiffusion, compiled_ddim_step
+from kstar_rl.modules.diffusion import ChunkDiffusion, ddim_chain
 from kstar_rl.modules.fusion import FiLMFusion
 from kstar_rl.modules.graph_encoder import GraphEncoder
 from kstar_rl.modules.kinematic_head import KinematicHead
@@ -334,13 +337,21 @@ class KStarDiffuser(nn.Module, PretrainedPolicy):
     # -- the network -----------------------------------------------------------------------
     def condition(self, observation: TensorDictBase) -> Conditioning:
         """[H_B, H_G, H_R] and the predicted joint angles for a batch of observations."""
+        return self.conditioned(*self.network_inputs(observation))
+
+    def network_inputs(self, observation: TensorDictBase) -> tuple:
+        """What the network reads of a checked observation, as plain tensors: the normalised
+        low-dim keys ``{key: [B, T, ...]}``, the newest views ``{modality: {camera: ...}}``
+        (None without vision), the text feature (None without language) and the graph nodes
+        (None without the graph): `conditioned`'s arguments."""
         self.validate(observation)
-        normalised = observation.empty()
-        for key in self.state_encoder.keys:
-            normalised.set(key, self.normalizer.normalize(key, observation.get(key).float()))
-        h = self.state_encoder(normalised)
+        state = {
+            key: self.normalizer.normalize(key, observation.get(key).float())
+            for key in self.state_encoder.keys
+        }
+        newest = None
         if self.vision is not None:
-            newest: dict[str, dict] = {}
+            newest = {}
             present = set(observation.keys(include_nested=True))
             for modality, camera in self.observation.image_keys:
                 if (modality, camera) not in present:
@@ -349,13 +360,22 @@ class KStarDiffuser(nn.Module, PretrainedPolicy):
                         f"observes {list(self.observation.image_keys)}"
                     )
                 newest.setdefault(modality, {})[camera] = observation.get((modality, camera))[:, -1]
-            h = torch.cat([h, self.vision(newest[RGB], newest.get(DEPTH), newest.get(POINTS))], -1)
-        parts = [self.fusion(h, self._text(observation))]
+        nodes = None
         if self.graph_encoder is not None:
             if GRAPH_NODES in observation.keys():
                 nodes = observation.get(GRAPH_NODES)
             else:
                 nodes = self.graph_features.node_features(observation.get(JOINT_POS).float())
+        return state, newest, self._text(observation), nodes
+
+    def conditioned(self, state: dict, newest: dict | None, text, nodes) -> Conditioning:
+        """`condition` from `network_inputs`' tensors: no TensorDict, no NumPy, so
+        `torch.compile` traces it (`compiled_keyframes`)."""
+        h = self.state_encoder(state)
+        if newest is not None:
+            h = torch.cat([h, self.vision(newest[RGB], newest.get(DEPTH), newest.get(POINTS))], -1)
+        parts = [self.fusion(h, text)]
+        if self.graph_encoder is not None:
             parts.append(self.graph_encoder(nodes))
         joints = None
         if self.kinematic_head is not None:
@@ -416,28 +436,25 @@ class KStarDiffuser(nn.Module, PretrainedPolicy):
         compiled: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """-> (env keyframe actions ``[B, m, 8 * arms]``, predicted joints or None);
-        ``generator``: one, or one per row. ``compiled``: DDIM steps through one
-        `torch.compile`d step function (compiled on first use per batch shape)."""
+        ``generator``: one, or one per row. ``compiled``: DDIM through `compiled_keyframes`,
+        the network and the whole chain as one `torch.compile`d graph (compiled on first use
+        per batch shape and step count)."""
         c = self.config
         kind, steps = sampler or c.sampler, steps or c.inference_steps
+        if compiled and kind == "ddim":
+            inputs = self.network_inputs(observation)
+            device = next(self.parameters()).device
+            shape = (observation.batch_size[0], c.chunk, self.codec.model_dim)
+            noise = randn_tensor(shape, generator=generator, device=device)
+            timesteps = self.diffusion.timesteps(kind, steps).to(device)
+            table = self.diffusion.ddim_update(steps).table(device)
+            return compiled_keyframes(self)(*inputs, noise, timesteps, table)
         conditioning = self.condition(observation)
         features = conditioning.features
         timesteps = self.diffusion.timesteps(kind, steps).to(features.device)
         embeddings = self.denoiser.step(timesteps)
         batch = features.shape[0]
         shape = (batch, c.chunk, self.codec.model_dim)
-        if compiled and kind == "ddim":
-            scales, betas = self.denoiser.prepare_stacked(features, embeddings)
-            chunk = self.diffusion.sample_stacked(
-                self.denoiser,
-                scales,
-                betas,
-                shape,
-                steps,
-                compiled_ddim_step(self.denoiser),
-                generator,
-            )
-            return self.codec.decode(chunk), conditioning.joints
         prepared = self.denoiser.prepare(features, embeddings)
         chunk = self.diffusion.sample(
             lambda x, k: self.denoiser.denoise(x, k, prepared),
@@ -448,3 +465,35 @@ class KStarDiffuser(nn.Module, PretrainedPolicy):
             features.device,
         )
         return self.codec.decode(chunk), conditioning.joints
+
+
+def keyframes_from_inputs(
+    model: KStarDiffuser, state, newest, text, nodes, noise, timesteps, table
+) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """One DDIM keyframe call from `KStarDiffuser.network_inputs` and the chain's ``noise``:
+    the network, the FiLM projections, the chain on ``table`` (`DDIMUpdate.table`) at
+    ``timesteps`` and the decoding, as `sample` computes them (what `compiled_keyframes`
+    compiles)."""
+    conditioning = model.conditioned(state, newest, text, nodes)
+    prepared = model.denoiser.prepare(conditioning.features, model.denoiser.step(timesteps))
+    update = model.diffusion.ddim_update(table.shape[0])
+    epsilon = update.prediction_type == "epsilon"
+    chunk = ddim_chain(
+        lambda x, k: model.denoiser.denoise(x, k, prepared), noise, table, epsilon, update.clip
+    )
+    return model.codec.decode(chunk), conditioning.joints
+
+
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def compiled_keyframes(model: KStarDiffuser):
+    """`keyframes_from_inputs` bound to ``model`` under `torch.compile`, built once per model
+    (the module bound, not passed per call: guards on a module argument cost what the graph
+    saves); at batch 1 on the CPU the fused graph saves most of the eager call's per-operation
+    overhead (docs/performance.md)."""
+    if model not in _COMPILED:
+        _COMPILED[model] = torch.compile(
+            functools.partial(keyframes_from_inputs, model), dynamic=False
+        )
+    return _COMPILED[model]

@@ -110,7 +110,12 @@ class Kinematics:
             )
         batch = q.shape[:-1]
         q = q.reshape(-1, n)
-        if self.device.type == "cpu" and len(q) <= NUMPY_ROWS and not q.requires_grad:
+        if (
+            self.device.type == "cpu"
+            and len(q) <= NUMPY_ROWS
+            and not q.requires_grad
+            and not torch.compiler.is_compiling()  # a compiled graph traces torch alone
+        ):
             # an env step's or a keyframe's FK: NumPy through to the outputs
             parts = self._split(self.flat.numpy(q.numpy()), batch, _numpy_permute)
             return FKResult(*(torch.from_numpy(np.ascontiguousarray(p)) for p in parts))

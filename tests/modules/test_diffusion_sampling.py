@@ -37,24 +37,24 @@ def _model_and_observation():
     return model, policy_batch(batch=2, seed=4).get("observation")
 
 
-def test_the_stacked_step_chain_equals_the_prepared_one():
-    """`ddim_step` (what `KStarActor(compile=True)` compiles) run eagerly is the same chain."""
+def test_the_function_compile_traces_is_the_eager_keyframe_call():
+    """`keyframes_from_inputs` (what `KStarActor(compile=True)` compiles whole), run eagerly
+    on the same noise, gives `sample`'s chunk and joints."""
+    from diffusers.utils.torch_utils import randn_tensor
+
+    from kstar_rl.modules.kstar import keyframes_from_inputs
+
     model, observation = _model_and_observation()
     with torch.inference_mode():
-        features = model.condition(observation).features
-        timesteps = model.diffusion.timesteps("ddim", 6)
-        embeddings = model.denoiser.step(timesteps)
-        prepared = model.denoiser.prepare(features, embeddings)
+        chunk, joints = model.sample(observation, 6, "ddim", torch.Generator().manual_seed(1))
         shape = (2, model.config.chunk, model.codec.model_dim)
-        listed = model.diffusion.sample(
-            lambda x, k: model.denoiser.denoise(x, k, prepared), shape, "ddim", 6,
-            torch.Generator().manual_seed(1),
+        noise = randn_tensor(shape, generator=torch.Generator().manual_seed(1))
+        traced, traced_joints = keyframes_from_inputs(
+            model, *model.network_inputs(observation), noise,
+            model.diffusion.timesteps("ddim", 6), model.diffusion.ddim_update(6).table(),
         )  # fmt: skip
-        scales, betas = model.denoiser.prepare_stacked(features, embeddings)
-        stacked = model.diffusion.sample_stacked(
-            model.denoiser, scales, betas, shape, 6, generator=torch.Generator().manual_seed(1)
-        )
-    torch.testing.assert_close(stacked, listed, rtol=0, atol=1e-6)
+    torch.testing.assert_close(traced, chunk, rtol=0, atol=1e-6)
+    torch.testing.assert_close(traced_joints, joints, rtol=0, atol=0)
 
 
 @pytest.mark.slow
