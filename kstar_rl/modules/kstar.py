@@ -23,8 +23,8 @@ from typing import NamedTuple
 
 import numpy as np
 import torch
-from tensordict import TensorDictBase
 from diffusers.utils.torch_utils import randn_tensor
+from tensordict import TensorDictBase
 from torch import nn
 
 from kstar_rl.keys import (
