@@ -220,3 +220,37 @@ def test_normalized_env_specs_hold_what_the_env_returns_and_takes():
     check_env_specs(normalized, seed=0)
     step = normalized.rand_step(normalized.reset(seed=0))
     assert env.full_action_spec["action"].is_in(normalize.denormalize("action", step["action"]))
+
+
+def test_statistics_names_become_the_keys_they_name():
+    """A store's "a/b" statistics name is the nested key ("a", "b") under the prefix (a string,
+    a tuple, or none), and an unnested name stays a plain string without a prefix."""
+    span = {"min": np.zeros(2), "max": np.ones(2)}
+    stats = {"joint_pos": span, "rgb/front": span}
+    names = ["joint_pos", "rgb/front"]
+    under = MinMaxNormalize.from_statistics(stats, names)
+    assert under.in_keys == [("observation", "joint_pos"), ("observation", "rgb", "front")]
+    bare = MinMaxNormalize.from_statistics(stats, names, prefix=None)
+    assert bare.in_keys == ["joint_pos", ("rgb", "front")]
+    deeper = MinMaxNormalize.from_statistics(stats, names, prefix=("next", "observation"))
+    assert deeper.in_keys == [
+        ("next", "observation", "joint_pos"),
+        ("next", "observation", "rgb", "front"),
+    ]
+
+
+def test_a_bounded_spec_is_mapped_keeping_its_shape_dtype_and_device():
+    """Finite bounds go through the map in the spec's own dtype; a spec with one infinite
+    side (or unbounded) is left as it is, whichever side is infinite."""
+    from torchrl.data import Bounded
+
+    normalize = MinMaxNormalize({"x": (torch.zeros(3), torch.full((3,), 4.0))}, ["x"])
+    spec = Bounded(low=torch.ones(3), high=torch.full((3,), 3.0), shape=(3,), dtype=torch.float64)
+    mapped = normalize.normalized_spec("x", spec)
+    assert isinstance(mapped, Bounded)
+    assert (mapped.shape, mapped.dtype, mapped.device) == (spec.shape, torch.float64, spec.device)
+    torch.testing.assert_close(mapped.space.low, torch.full((3,), -0.5, dtype=torch.float64))
+    torch.testing.assert_close(mapped.space.high, torch.full((3,), 0.5, dtype=torch.float64))
+    for low, high in ((-float("inf"), 3.0), (1.0, float("inf"))):
+        half = Bounded(low=torch.full((3,), low), high=torch.full((3,), high), shape=(3,))
+        assert normalize.normalized_spec("x", half) is half
