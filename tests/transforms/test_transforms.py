@@ -254,3 +254,15 @@ def test_a_bounded_spec_is_mapped_keeping_its_shape_dtype_and_device():
     for low, high in ((-float("inf"), 3.0), (1.0, float("inf"))):
         half = Bounded(low=torch.full((3,), low), high=torch.full((3,), high), shape=(3,))
         assert normalize.normalized_spec("x", half) is half
+
+
+def test_min_span_and_nested_inverse_keys_reach_the_transform():
+    """`from_statistics` passes ``min_span`` on, and an inverse key may be nested."""
+    stats = {"gripper": {"min": np.zeros(1), "max": np.ones(1)}}
+    widened = MinMaxNormalize.from_statistics(stats, ["gripper"], min_span=4.0)
+    low, high = widened.bounds(("observation", "gripper"))
+    torch.testing.assert_close((low, high), (torch.tensor([-1.5]), torch.tensor([2.5])))
+    nested = MinMaxNormalize({("arm", "action"): (torch.zeros(2), torch.full((2,), 2.0))},
+                             in_keys_inv=[("arm", "action")])  # fmt: skip
+    out = nested.inv(TensorDict({"arm": {"action": torch.tensor([-1.0, 1.0])}}, []))
+    torch.testing.assert_close(out["arm", "action"], torch.tensor([0.0, 2.0]))
