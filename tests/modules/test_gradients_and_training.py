@@ -165,3 +165,19 @@ def test_loss_reductions_and_selected_out_keys():
     assert selected.out_keys == ["loss_diffusion", "loss_kinematic"]
     out = selected(batch)
     assert set(out.keys()) == {"loss_diffusion", "loss_kinematic"}
+
+
+def test_the_joint_head_spans_the_limits_in_the_direction_of_its_output():
+    """The head's squashing: output 0 is the middle of each joint's range, a large positive
+    output its upper limit, a large negative one its lower limit."""
+    model = KStarDiffuser(KStarConfig.cpu())
+    head = model.kinematic_head
+    low, high = (torch.as_tensor(x, dtype=torch.float32) for x in model.robot.joint_limits.T)
+    feature = torch.zeros(1, head.net[0].in_features)
+    last = head.net[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        for bias, expected in ((0.0, (low + high) / 2), (30.0, high), (-30.0, low)):
+            last.bias.fill_(bias)
+            joints, _ = head(feature)
+            torch.testing.assert_close(joints[0, 0], expected)
