@@ -59,6 +59,8 @@ def test_adjacency_symmetric_and_normalised(robot):
     n = graph.nodes_per_step
     degree = graph.adjacency(normalized=False).sum(-1)
     assert degree[n] == 4
+    for loops in (False, True):  # every form in the dtype asked for
+        assert graph.adjacency(False, loops, dtype=torch.float64).dtype == torch.float64
 
 
 def test_temporal_edges_join_same_joint(panda):
