@@ -16,8 +16,8 @@ from collections.abc import Callable
 
 import torch
 from torch import nn
-from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
 
+from kstar_rl.modules.dense_convolutions import DenseGATConv, DenseGCNConv, DenseSAGEConv
 from kstar_rl.registries import add_factory
 from kstar_rl.robots import RobotGraph
 
