@@ -23,7 +23,6 @@ class KinematicHead(nn.Module):
         self, robot: BimanualRobot, in_dim: int, hidden: int, chunk: int, codec: ActionCodec
     ):
         super().__init__()
-        self.robot = robot
         self.chunk = chunk
         self.n_joints = robot.n_joints
         self.codec = codec

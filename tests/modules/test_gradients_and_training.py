@@ -181,3 +181,15 @@ def test_the_joint_head_spans_the_limits_in_the_direction_of_its_output():
             last.bias.fill_(bias)
             joints, _ = head(feature)
             torch.testing.assert_close(joints[0, 0], expected)
+
+
+def test_a_fresh_joint_head_starts_near_the_middle_of_the_ranges():
+    """The head's last layer starts scaled down, so before training every predicted joint is
+    within 5% of its half-range from the middle (a unit-scale start spreads them to ~20%)."""
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu())
+    head = model.kinematic_head
+    with torch.no_grad():
+        joints = model.condition(policy_batch(batch=32, seed=1)["observation"]).joints
+    offset = ((joints - head.joint_middle) / head.joint_half_range).abs()
+    assert offset.max() < 0.05

@@ -61,6 +61,13 @@ def test_adjacency_symmetric_and_normalised(robot):
     assert degree[n] == 4
     for loops in (False, True):  # every form in the dtype asked for
         assert graph.adjacency(False, loops, dtype=torch.float64).dtype == torch.float64
+    # normalised without self loops, where an end joint of a one-step graph has degree 1
+    single = RobotGraph(robot, history=0)
+    raw = single.adjacency(normalized=False, self_loops=False)
+    degree = raw.sum(-1).clamp(min=1)
+    assert degree.min() == 1
+    expected = raw / (degree[:, None] * degree[None, :]).sqrt()
+    torch.testing.assert_close(single.adjacency(normalized=True, self_loops=False), expected)
 
 
 def test_temporal_edges_join_same_joint(panda):
