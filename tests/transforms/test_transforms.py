@@ -266,3 +266,21 @@ def test_min_span_and_nested_inverse_keys_reach_the_transform():
                              in_keys_inv=[("arm", "action")])  # fmt: skip
     out = nested.inv(TensorDict({"arm": {"action": torch.tensor([-1.0, 1.0])}}, []))
     torch.testing.assert_close(out["arm", "action"], torch.tensor([0.0, 2.0]))
+
+
+def test_bounds_the_transform_cannot_use_are_refused_by_key():
+    """A key without bounds, bounds of two shapes, or a minimum above its maximum: each is
+    refused naming the key; a span at the constant threshold counts as constant."""
+    from kstar_rl.transforms.normalize import RANGE_EPS
+
+    span = (torch.zeros(2), torch.ones(2))
+    with pytest.raises(KeyError, match=r"no statistics for \['y'\]; have \['x'\]"):
+        MinMaxNormalize({"x": span}, ["y"])
+    with pytest.raises(KeyError, match=r"no statistics for \['z'\]"):
+        MinMaxNormalize({"x": span}, ["x"], in_keys_inv=["z"])
+    with pytest.raises(ValueError, match="bounds of 'x' must be min <= max of one shape"):
+        MinMaxNormalize({"x": (torch.zeros(2), torch.ones(3))}, ["x"])
+    with pytest.raises(ValueError, match="bounds of 'x' must be min <= max of one shape"):
+        MinMaxNormalize({"x": (torch.ones(2), torch.zeros(2))}, ["x"])
+    flat = MinMaxNormalize({"x": (torch.zeros(1), torch.full((1,), RANGE_EPS))}, ["x"])
+    assert flat.normalize("x", torch.full((1,), RANGE_EPS)).item() == 0.0  # not 1
