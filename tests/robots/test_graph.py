@@ -138,3 +138,17 @@ def test_distances_invariant_to_translation(panda, shift, seed):
     assert torch.allclose(
         b[:, :3] - a[:, :3], 2 * torch.tensor(shift, dtype=torch.float64) / (hi - lo)
     )
+
+
+def test_numpy_step_features_keep_their_dtype_and_match_torch(panda):
+    """The NumPy path (an env's few rows) returns the positions' own dtype, with the torch
+    path's values."""
+    import numpy as np
+
+    graph = RobotGraph(panda, history=1)
+    positions = np.random.default_rng(0).uniform(-0.5, 0.5, (2, 2, 14, 3))
+    for dtype in (np.float32, np.float64):
+        features = graph.step_features(positions.astype(dtype))
+        assert features.dtype == dtype
+        expected = graph.step_features(torch.from_numpy(positions.astype(dtype))).numpy()
+        np.testing.assert_allclose(features, expected, rtol=1e-5, atol=1e-6)
