@@ -154,6 +154,8 @@ def test_min_span_widens_only_narrow_ranges():
         floored.normalize("x", strayed), torch.tensor([0.0, 0.08, 0.08]), atol=1e-4, rtol=0
     )
     torch.testing.assert_close(exact.normalize("x", strayed)[0], torch.tensor(0.0))
+    top = torch.tensor([1.0, 1.001, 2.0])  # the wide feature's maximum keeps mapping to 1
+    torch.testing.assert_close(floored.normalize("x", top)[0], torch.tensor(1.0))
     torch.testing.assert_close(floored.denormalize("x", floored.normalize("x", strayed)), strayed)
     assert exact.normalize("x", strayed)[2] == 0  # zero span: 0 without the floor
     with pytest.raises(ValueError, match="min_span must be >= 0"):
