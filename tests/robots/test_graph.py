@@ -152,3 +152,29 @@ def test_numpy_step_features_keep_their_dtype_and_match_torch(panda):
         assert features.dtype == dtype
         expected = graph.step_features(torch.from_numpy(positions.astype(dtype))).numpy()
         np.testing.assert_allclose(features, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_positions_map_to_the_unit_cube_of_each_robots_workspace(robot):
+    """The workspace's corners are -1 and +1 and its centre 0 for both robots (the Panda's
+    workspace spans 1 m per axis, ALOHA's does not, so the scale is checked too)."""
+    graph = RobotGraph(robot, history=0)
+    lo, hi = (torch.as_tensor(x, dtype=torch.float32) for x in robot.workspace)
+    n = graph.nodes_per_step
+    for corner, expected in ((lo, -1.0), (hi, 1.0), ((lo + hi) / 2, 0.0)):
+        features = graph.node_features(corner.expand(1, n, 3))
+        torch.testing.assert_close(features[:, :3], torch.full((n, 3), expected), atol=1e-6, rtol=0)
+
+
+def test_the_graphs_public_structure(robot):
+    """Every edge joins two existing nodes, a one-step graph has no temporal edge (an empty
+    [0, 2] list), each joint names its arm, and the flags and robot are kept."""
+    graph = RobotGraph(robot, history=2, inter_arm_edges=True)
+    for edges in (graph.spatial_edges, graph.temporal_edges, graph.edges):
+        assert edges.shape[-1] == 2 and edges.min() >= 0 and edges.max() < graph.num_nodes
+    assert RobotGraph(robot, history=0).temporal_edges.shape == (0, 2)
+    first = robot.arm_slice(robot.arm_names[0])
+    assert graph.arm_of_joint.tolist() == [
+        0 if first.start <= j < first.stop else 1 for j in range(robot.n_joints)
+    ]
+    assert graph.inter_arm_edges is True and graph.robot is robot
+    assert repr(graph).startswith(f"RobotGraph({robot.name!r}, T=3")
