@@ -2,8 +2,10 @@
 
 import pytest
 import torch
+from diffusers.utils.torch_utils import randn_tensor
 
 from kstar_rl.modules.diffusion import ChunkDiffusion, DDIMUpdate
+from kstar_rl.modules.kstar import keyframes_from_inputs
 
 
 @pytest.mark.parametrize("prediction_type", ["epsilon", "sample"])
@@ -40,10 +42,6 @@ def _model_and_observation():
 def test_the_function_compile_traces_is_the_eager_keyframe_call():
     """`keyframes_from_inputs` (what `KStarActor(compile=True)` compiles whole), run eagerly
     on the same noise, gives `sample`'s chunk and joints."""
-    from diffusers.utils.torch_utils import randn_tensor
-
-    from kstar_rl.modules.kstar import keyframes_from_inputs
-
     model, observation = _model_and_observation()
     with torch.inference_mode():
         chunk, joints = model.sample(observation, 6, "ddim", torch.Generator().manual_seed(1))

@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -143,8 +144,6 @@ def test_distances_invariant_to_translation(panda, shift, seed):
 def test_numpy_step_features_keep_their_dtype_and_match_torch(panda):
     """The NumPy path (an env's few rows) returns the positions' own dtype, with the torch
     path's values."""
-    import numpy as np
-
     graph = RobotGraph(panda, history=1)
     positions = np.random.default_rng(0).uniform(-0.5, 0.5, (2, 2, 14, 3))
     for dtype in (np.float32, np.float64):

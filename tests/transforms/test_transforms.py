@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.data import Bounded
 from torchrl.envs import Compose, ParallelEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
@@ -25,6 +26,7 @@ from kstar_rl.transforms import (
     RobotGraphFeatures,
     frame_ranks_from_spec,
 )
+from kstar_rl.transforms.normalize import RANGE_EPS
 
 KEYS = [("observation", k) for k in ("joint_pos", "gripper", "tcp_pose", "object_state")]
 
@@ -244,8 +246,6 @@ def test_statistics_names_become_the_keys_they_name():
 def test_a_bounded_spec_is_mapped_keeping_its_shape_dtype_and_device():
     """Finite bounds go through the map in the spec's own dtype; a spec with one infinite
     side (or unbounded) is left as it is, whichever side is infinite."""
-    from torchrl.data import Bounded
-
     normalize = MinMaxNormalize({"x": (torch.zeros(3), torch.full((3,), 4.0))}, ["x"])
     spec = Bounded(low=torch.ones(3), high=torch.full((3,), 3.0), shape=(3,), dtype=torch.float64)
     mapped = normalize.normalized_spec("x", spec)
@@ -273,8 +273,6 @@ def test_min_span_and_nested_inverse_keys_reach_the_transform():
 def test_bounds_the_transform_cannot_use_are_refused_by_key():
     """A key without bounds, bounds of two shapes, or a minimum above its maximum: each is
     refused naming the key; a span at the constant threshold counts as constant."""
-    from kstar_rl.transforms.normalize import RANGE_EPS
-
     span = (torch.zeros(2), torch.ones(2))
     with pytest.raises(KeyError, match=r"no statistics for \['y'\]; have \['x'\]"):
         MinMaxNormalize({"x": span}, ["y"])
