@@ -9,13 +9,14 @@ mapped to [-1, 1]. The one place where the two meet.
 from __future__ import annotations
 
 import torch
-from pytorch_kinematics.transforms import (
-    matrix_to_quaternion,
-    matrix_to_rotation_6d,
-    quaternion_to_matrix,
-    rotation_6d_to_matrix,
-)
 from torch import nn
+
+from kstar_rl.robots.kinematics_library import pk
+
+matrix_to_quaternion = pk.transforms.matrix_to_quaternion
+matrix_to_rotation_6d = pk.transforms.matrix_to_rotation_6d
+quaternion_to_matrix = pk.transforms.quaternion_to_matrix
+rotation_6d_to_matrix = pk.transforms.rotation_6d_to_matrix
 
 ENV_ARM_DIM = 8
 MODEL_ARM_DIM = 10

@@ -4,23 +4,16 @@
 import time is two type names in ``try: from transformers import ... except ImportError``;
 importing transformers for them cost about 2 s of ``import kstar_rl.evaluation`` (every
 spawned or Ray evaluation worker pays it, and a low-dim policy never calls transformers).
-Those two imports are made to fail while torch_geometric loads, so its fallbacks stand in;
-a process that imported transformers before keeps it, and transformers imports normally
-afterwards (tests/test_light_imports.py).
+Those two imports are made to fail while torch_geometric loads (`kstar_rl.lean_imports.without`),
+so its fallbacks stand in; a process that imported transformers before keeps it, and
+transformers imports normally afterwards (tests/test_light_imports.py).
 """
 
 from __future__ import annotations
 
-import sys
+from kstar_rl.lean_imports import without
 
-_ABSENT = "transformers"
-_blocked = _ABSENT not in sys.modules
-if _blocked:
-    sys.modules[_ABSENT] = None  # `import transformers...` raises ImportError meanwhile
-try:
+with without("transformers"):
     from torch_geometric.nn import DenseGATConv, DenseGCNConv, DenseSAGEConv
-finally:
-    if _blocked:
-        del sys.modules[_ABSENT]
 
 __all__ = ["DenseGATConv", "DenseGCNConv", "DenseSAGEConv"]

@@ -21,8 +21,9 @@ same one the IK and the rest of the library use (tests/robots/test_flat_chain.py
 from __future__ import annotations
 
 import numpy as np
-import pytorch_kinematics as pk
 import torch
+
+from kstar_rl.robots.kinematics_library import pk
 
 REVOLUTE, PRISMATIC = 1, 2  # pytorch-kinematics' Joint.TYPES indices
 

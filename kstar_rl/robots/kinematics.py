@@ -12,11 +12,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-import pytorch_kinematics as pk
 import torch
 
 from kstar_rl.robots.description import BimanualRobot
 from kstar_rl.robots.flat_chain import FlatChain
+from kstar_rl.robots.kinematics_library import pk
 
 # up to this many configurations without gradients, FK runs in NumPy (`FlatChain.numpy`):
 # at batch 1, 30-odd torch operations cost ~5-10 us each, the same NumPy ones ~1-2 us
