@@ -90,7 +90,6 @@ def kstar_calls(
         actor = KStarActor(model.eval(), steps=k, sampler="ddim")
 
         def infer(actor=actor):
-            model.eval()
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 actor(one.clone())
 
@@ -99,7 +98,6 @@ def kstar_calls(
         fast = KStarActor(model.eval(), steps=10, sampler="ddim", compile=True)
 
         def infer_compiled():
-            model.eval()
             with set_exploration_type(ExplorationType.DETERMINISTIC):
                 fast(one.clone())
 
@@ -107,12 +105,13 @@ def kstar_calls(
     loss_fn = KStarDiffuserLoss(model)
     optimizer = torch.optim.AdamW(model.parameters(), lr=2e-4, fused=True)  # as training runs
 
-    def train_step():
+    def train_step():  # leaves the model in eval mode: the keyframe rows time the call alone
         model.train()
         losses = loss_fn(big)
         optimizer.zero_grad()
         (losses["loss_diffusion"] + losses["loss_kinematic"]).backward()
         optimizer.step()
+        model.eval()
 
     calls[(name, "train")] = train_step
     return sum(p.numel() for p in model.parameters()) / 1e6, calls
@@ -200,6 +199,24 @@ def graph_in_actor_ms(repeats: int) -> tuple[float, float]:
     return statistics.median(inside[10:]), statistics.median(whole[10:])
 
 
+def keyframe_flops(calls: dict) -> None:
+    """The arithmetic of one keyframe call at 10 steps, batch 1, per policy, and KStar's
+    ratios to it: the floor of the latency ratios for calls at the same efficiency (at batch 1
+    DiffusionActor's small MLP runs far below its peak, so the floor is not a bound here)."""
+    flops = {}
+    for key in ((KSTAR, 10), (DP_EE, 10), ("TorchRL", 10, 1)):
+        with FlopCounterMode(display=False) as counter:
+            calls[key]()
+        flops[key[0]] = counter.get_total_flops()
+    print("\n| keyframe call, 10 DDIM steps, batch 1 | MFLOP |\n|---|---|")
+    for name, count in flops.items():
+        print(f"| {name} | {count / 1e6:.2f} |")
+    print(
+        f"\nKStar's keyframe call in arithmetic: {flops[KSTAR] / flops['TorchRL']:.2f}x "
+        f"DiffusionActor's, {flops[KSTAR] / flops[DP_EE]:.2f}x DP-EE's"
+    )
+
+
 def flop_table(calls: dict, ms: dict) -> None:
     """The arithmetic of one low-dim training step (forward and backward, counted by
     `FlopCounterMode`) per policy, and its KStar / DP-EE ratio: the floor of the time ratio
@@ -252,6 +269,7 @@ def low_dim_tables(repeats: int, threads: int, image: bool, compiled: bool) -> N
         ratio = ms[a] / ms[b]
         print(f"| {label} | {ratio:.2f}x | <= {target}x | {'yes' if ratio <= target else 'no'} |")
     flop_table(calls, ms)
+    keyframe_flops(calls)
     if compiled:
         ratio = ms[(KSTAR, "compiled")] / ms[("TorchRL", 10)]
         print(

@@ -237,3 +237,52 @@ def test_start_weight_draws_episode_starts_that_much_more_often(storage):
     for bad in (0, -1.0, True):
         with pytest.raises(ValueError, match="start_weight must be a number > 0"):
             KeyframeWindowSampler(2, 2, start_weight=bad)
+
+
+def test_shards_splits_and_refusals_of_the_sampler(storage):
+    """Which episodes a sampler draws (data-parallel shards, a held-out split, a split alone),
+    its state and every refused setting, by name."""
+    anchors = {0: [0, 5, 12], 1: [20]}  # each episode's anchor frames (history 0, chunk 1)
+
+    def anchors_of(sampler):
+        return sampler.windows(storage)[0][:, 0].tolist()
+
+    assert anchors_of(KeyframeWindowSampler(0, 1, shard=(0, 2))) == anchors[0]
+    assert anchors_of(KeyframeWindowSampler(0, 1, shard=(1, 2))) == anchors[1]
+    assert KeyframeWindowSampler(0, 1, shard=(1, 2)).episodes(storage) == [1]
+    assert anchors_of(KeyframeWindowSampler(0, 1, held_out=[0])) == anchors[1]
+    assert anchors_of(KeyframeWindowSampler(0, 1, only=[0])) == anchors[0]
+    assert KeyframeWindowSampler(0, 1, only=[0, 1], held_out=[1]).episodes(storage) == [0]
+    with pytest.raises(RuntimeError, match=r"shard \(0, 1\) of the storage \(2 episodes\)"):
+        KeyframeWindowSampler(0, 1, held_out=[0, 1]).windows(storage)
+    assert KeyframeWindowSampler(2, 3, command_lag=None).window == 6  # n + 1 + m
+    assert KeyframeWindowSampler(2, 3, command_lag=0).window == 9  # and a command per target
+
+    sampler = KeyframeWindowSampler(1, 3, command_lag=4, anchor_last=True, start_weight=2.0)
+    state = sampler.state_dict()
+    assert state == {
+        "history": 1, "chunk": 3, "command_lag": 4, "anchor_last": True, "start_weight": 2.0
+    }  # fmt: skip
+    KeyframeWindowSampler(1, 3).load_state_dict(state)  # the same windows' shape: accepted
+    mismatch = "state_dict is for history 1, chunk 3; this sampler has 2, 3"
+    with pytest.raises(ValueError, match=mismatch):
+        KeyframeWindowSampler(2, 3).load_state_dict(state)
+    with pytest.raises(ValueError, match="this sampler has 1, 2"):
+        KeyframeWindowSampler(1, 2).load_state_dict(state)
+    assert repr(sampler) == (
+        "KeyframeWindowSampler(history=1, chunk=3, command_lag=4, anchor_last=True, "
+        "start_weight=2.0)"
+    )
+    refused = {
+        "history must be >= 0 and chunk >= 1, got -1, 2": dict(history=-1, chunk=2),
+        "history must be >= 0 and chunk >= 1, got 2, 0": dict(history=2, chunk=0),
+        r"0 <= index < count, got \(2, 2\)": dict(shard=(2, 2)),
+        r"0 <= index < count, got \(-1, 2\)": dict(shard=(-1, 2)),
+        r"0 <= index < count, got \(0, 0\)": dict(shard=(0, 0)),
+        "command_lag must be >= 0 or None, got -1": dict(command_lag=-1),
+    }
+    for message, settings in refused.items():
+        with pytest.raises(ValueError, match=message):
+            KeyframeWindowSampler(**settings)
+    assert KeyframeWindowSampler(0, 1, command_lag=0).window == 3  # 0 and (0, 1) are fine
+    assert KeyframeWindowSampler(0, 1, shard=(0, 1)).shard == (0, 1)
