@@ -286,3 +286,43 @@ def test_shards_splits_and_refusals_of_the_sampler(storage):
             KeyframeWindowSampler(**settings)
     assert KeyframeWindowSampler(0, 1, command_lag=0).window == 3  # 0 and (0, 1) are fine
     assert KeyframeWindowSampler(0, 1, shard=(0, 1)).shard == (0, 1)
+
+
+def test_the_transform_names_what_it_refuses(storage):
+    """Each refusal of `KeyframeWindow` names the value and what was expected."""
+    rows, _, _ = KeyframeWindowSampler(2, 2).windows(storage)
+    frames = storage.get(rows)
+    with pytest.raises(ValueError, match="history must be >= 0 and chunk >= 1, got -1, 2"):
+        KeyframeWindow(-1, 2)
+    with pytest.raises(ValueError, match="history must be >= 0 and chunk >= 1, got 2, 0"):
+        KeyframeWindow(2, 0)
+    with pytest.raises(
+        ValueError, match=r"action_source must be one of \('command', 'measured'\), got 'x'"
+    ):
+        KeyframeWindow(2, 2, action_source="x")
+    with pytest.raises(
+        ValueError, match=r"joint_target must be one of \('label', 'measured'\), got 'x'"
+    ):
+        KeyframeWindow(2, 2, joint_target="x")
+    shape = (
+        r"KeyframeWindow\(history=2, chunk=2, action_source='command'\) needs frames of "
+        r"shape \[B, 7\], got \[4, 5\]"
+    )
+    with pytest.raises(ValueError, match=shape):
+        KeyframeWindow(2, 2)(frames[:, :5])
+    with pytest.raises(ValueError, match=r"got \[7\]"):
+        KeyframeWindow(2, 2)(frames[0])
+    with pytest.raises(KeyError, match="window frames lack 'joint_command', the joints"):
+        KeyframeWindow(2, 2, observation_keys=("joint_pos",))(frames.exclude("joint_command"))
+    no_joint_target = KeyframeWindow(2, 2, observation_keys=("joint_pos",), joint_target="measured")
+    assert not no_joint_target.reads_joint_command
+    assert no_joint_target(frames.exclude("joint_command"))["target_joint_pos"].shape == (4, 2, 4)
+    with pytest.raises(KeyError, match=r"window frames lack 'action' \(have \["):
+        KeyframeWindow(2, 2, observation_keys=("joint_pos",))(frames.exclude("action"))
+    with pytest.raises(RuntimeError, match="in an env, build history with CatFrames"):
+        KeyframeWindow(2, 2)._call(frames[:, 0])
+    assert repr(KeyframeWindow(1, 3)) == "KeyframeWindow(history=1, chunk=3)"
+    assert (
+        KeyframeWindow(1, 3).window == 8
+        and KeyframeWindow(1, 3, action_source="measured").window == 5
+    )
