@@ -1,13 +1,14 @@
 """What an evaluation worker imports: a low-dim policy's evaluation path never loads
 transformers (torch_geometric would, for two type names), matplotlib (pytorch-kinematics would,
-for its IK's plots) or diffusers' pipelines; and the dependencies loaded lean still work."""
+for its IK's plots), scipy.stats (diffusers' `from_config` would, with the schedulers it lists
+as compatible) or diffusers' pipelines; and the dependencies loaded lean still work."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
-HEAVY = ("transformers", "matplotlib", "diffusers.pipelines")
+HEAVY = ("transformers", "matplotlib", "scipy.stats", "diffusers.pipelines")
 
 WORKER = f"""
 import sys

@@ -97,7 +97,9 @@ class ChunkDiffusion:
     ):
         self.train_steps = train_steps
         self.prediction_type = prediction_type
-        self.scheduler = DDPMScheduler(
+        # every scheduler is built from these settings, not by `from_config`, which imports
+        # each scheduler diffusers lists as compatible (scipy.stats among them: about a second)
+        self.settings = dict(
             num_train_timesteps=train_steps,
             beta_schedule=beta_schedule,
             clip_sample=True,
@@ -105,6 +107,7 @@ class ChunkDiffusion:
             # "trailing": a single inference step starts from t = T - 1, not from t = 0
             timestep_spacing="trailing",
         )
+        self.scheduler = DDPMScheduler(**self.settings)
         self._samplers: dict[tuple[str, int], object] = {}
         self._ddim_updates: dict[int, DDIMUpdate] = {}
 
@@ -129,7 +132,7 @@ class ChunkDiffusion:
                 raise ValueError(f"sampler must be one of {sorted(SCHEDULERS)}, got {kind!r}")
             if not 1 <= steps <= self.train_steps:
                 raise ValueError(f"inference steps must be in [1, {self.train_steps}], got {steps}")
-            scheduler = SCHEDULERS[kind].from_config(self.scheduler.config)
+            scheduler = SCHEDULERS[kind](**self.settings)
             scheduler.set_timesteps(steps)
             self._samplers[key] = scheduler
         return self._samplers[key]
