@@ -44,6 +44,7 @@ bench: $(STAMP)
 	$(PY) bench/keyframes.py
 	$(PY) bench/data.py
 	$(PY) bench/policy.py
+	$(PY) bench/imports.py
 	$(PY) bench/sweep_friction.py
 	$(PY) bench/action_labels.py
 	$(PY) bench/kinematic_targets.py
