@@ -116,10 +116,10 @@ class StoreReading:
             elif rows.dtype.kind not in "iu":
                 raise IndexError(f"storage index must be integers, got dtype {rows.dtype}")
         shape = rows.shape
-        rows = rows.astype(np.int64).reshape(-1)
-        rows = np.where(rows < 0, rows + n, rows)
+        given = rows.astype(np.int64).reshape(-1)
+        rows = np.where(given < 0, given + n, given)
         if len(rows) and (rows.min() < 0 or (not allow_past_end and rows.max() >= n)):
-            bad = rows[(rows < 0) | (rows >= n)][0]
+            bad = given[(rows < 0) | (rows >= n)][0]  # as the caller wrote it
             raise IndexError(f"row {bad} is out of range for a store of {n} frames")
         return rows, shape
 

@@ -444,3 +444,54 @@ def test_the_default_slice_sampler_samples_within_episodes(tmp_path):
     again = ZarrStorage(str(tmp_path / "t.zarr"), mode="w", attributes=ATTRIBUTES)
     again.append_episode(storage[30:42], keyframes=np.array([11]))  # a sample's column dropped
     assert "episode" not in again.keys
+
+
+def test_lazy_and_in_memory_reads_agree_on_every_index_kind(store_path):
+    """Both read modes give the same frames and episode indices for every index TorchRL's
+    samplers pass, and refuse the same bad ones by value."""
+    rng = np.random.default_rng(2)
+    episodes = [synthetic_episode(rng, 7), synthetic_episode(rng, 5)]
+    _write(store_path, episodes)
+    lazy, memory = ZarrStorage(store_path), ZarrStorage(store_path, cache=True)
+    joints = np.concatenate([e["joint_pos"] for e in episodes])
+    mask = np.zeros(12, dtype=bool)
+    mask[[1, 7, 11]] = True
+    indices = {
+        "int": 8, "negative int": -2, "list": [4, 1, 4], "slice": slice(2, 9, 3),
+        "whole slice": slice(None), "range": range(10, 5, -2), "numpy": np.array([0, -1]),
+        "tensor": torch.tensor([11, 0, 6]), "2-D tensor": torch.tensor([[0, 7], [-1, 3]]),
+        "bool mask": mask, "bool tensor": torch.from_numpy(mask), "tuple of one": (slice(3, 5),),
+        "uint": np.array([5, 6], dtype=np.uint8),
+    }  # fmt: skip
+    expected_episode = np.searchsorted([7, 12], np.arange(12), side="right")
+    for name, index in indices.items():
+        a, b = lazy.get(index), memory.get(index)
+        rows = np.arange(12)[index[0] if isinstance(index, tuple) else index]
+        assert a.batch_size == b.batch_size == torch.Size(rows.shape), name
+        for frames in (a, b):
+            np.testing.assert_array_equal(frames["joint_pos"].numpy(), joints[rows], err_msg=name)
+            np.testing.assert_array_equal(frames["episode"].numpy(), expected_episode[rows])
+        np.testing.assert_array_equal(a["rgb", "front"].numpy(), b["rgb", "front"].numpy())
+    for storage in (lazy, memory):
+        with pytest.raises(IndexError, match="row 12 is out of range for a store of 12 frames"):
+            storage.get(12)
+        with pytest.raises(IndexError, match="row -13 is out of range for a store of 12"):
+            storage.get(-13)
+        with pytest.raises(IndexError, match="-13"):
+            storage.get(torch.tensor([0, -13]))
+        with pytest.raises(
+            IndexError, match=r"a boolean index must have shape \(12,\), got \(3,\)"
+        ):
+            storage.get(np.array([True, False, True]))
+        with pytest.raises(IndexError, match="storage index must be integers, got dtype float"):
+            storage.get(np.array([1.0]))
+        assert storage.contains(11) and storage.contains(-12) and not storage.contains(12)
+        assert storage.contains(torch.tensor([0, 12, -13])).tolist() == [True, False, False]
+        np.testing.assert_array_equal(storage.read_rows("joint_pos", 3, 9), joints[3:9])
+        assert storage.read_rows("joint_pos", 4, 4).shape == (0, joints.shape[1])
+        with pytest.raises(IndexError, match=r"rows \[5, 13\) are outside \[0, 12\)"):
+            storage.read_rows("joint_pos", 5, 13)
+        with pytest.raises(IndexError, match=r"rows \[6, 5\)"):
+            storage.read_rows("joint_pos", 6, 5)
+        with pytest.raises(KeyError, match="has no key 'nope'"):
+            storage.read_rows("nope", 0, 1)
