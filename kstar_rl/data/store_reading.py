@@ -102,7 +102,9 @@ class StoreReading:
         if isinstance(index, tuple) and len(index) == 1:
             index = index[0]
         if isinstance(index, slice):
-            rows = np.arange(*index.indices(n), dtype=np.int64)
+            # a write may name rows past the end (an append): its slice is not cut at n
+            past = allow_past_end and index.stop is not None and index.stop > n
+            rows = np.arange(*index.indices(index.stop if past else n), dtype=np.int64)
         elif isinstance(index, range):
             rows = np.asarray(index, dtype=np.int64)
         else:

@@ -495,3 +495,53 @@ def test_lazy_and_in_memory_reads_agree_on_every_index_kind(store_path):
             storage.read_rows("joint_pos", 6, 5)
         with pytest.raises(KeyError, match="has no key 'nope'"):
             storage.read_rows("nope", 0, 1)
+
+
+def test_every_refused_write_names_what_it_refused_and_lands_nothing(store_path, tmp_path):
+    rng = np.random.default_rng(8)
+    storage = _write(store_path, [synthetic_episode(rng, 10)])
+    within = r"keyframes must increase strictly within \[0, 10\), got "
+    refused = {within + r"\[3, 10\]": [3, 10], within + r"\[-1, 3\]": [-1, 3], r"\[4, 4\]": [4, 4]}
+    for message, keyframes in refused.items():
+        with pytest.raises(StoreError, match=message):
+            storage.append_episode(synthetic_episode(rng, 10), keyframes=keyframes)
+    complex_values = synthetic_episode(rng, 10)
+    complex_values["time"] = complex_values["time"].astype(np.complex64)
+    with pytest.raises(StoreError, match="'time' has unsupported dtype complex64"):
+        storage.append_episode(complex_values, keyframes=[9])
+    no_discovery = synthetic_episode(rng, 10)
+    del no_discovery["joint_vel"]
+    fresh = ZarrStorage(str(tmp_path / "fresh.zarr"), mode="a", attributes=ATTRIBUTES)
+    with pytest.raises(
+        StoreError, match=r"lacks \['joint_vel'\] to discover them: pass keyframes="
+    ):
+        fresh.append_episode(no_discovery)
+    ragged = synthetic_episode(rng, 10)
+    ragged["time"] = ragged["time"][:7]
+    with pytest.raises(StoreError, match="share a non-empty time axis, got lengths"):
+        storage.append_episode(ragged, keyframes=[6])
+    with pytest.raises(StoreError, match="an episode needs at least one key"):
+        storage.append_episode({}, keyframes=[])
+    with pytest.raises(StoreError, match="must be a TensorDict or a mapping, got <class 'list'>"):
+        storage.append_episode([1, 2], keyframes=[])
+    frames = storage.get(slice(0, 3)).exclude("episode")
+    with pytest.raises(StoreError, match=r"cannot write across the end of the store \(10 rows\)"):
+        storage.set(slice(8, 11), frames)
+    with pytest.raises(StoreError, match="data holds 3 rows, the cursor names 2"):
+        storage.set(slice(4, 6), frames)
+    with pytest.raises(
+        StoreError, match=r"continue the store at 10 contiguously .*got \[11, 12, 13\]"
+    ):
+        storage.set(slice(11, 14), frames)
+    with pytest.raises(StoreError, match=r"attributes \['keys', 'statistics'\] are managed"):
+        storage.set_attributes(keys={}, statistics={}, note="x")
+    with pytest.raises(StoreError, match=r"mode must be one of \('r', 'a', 'w'\), got 'x'"):
+        ZarrStorage(store_path, mode="x")
+    assert ZarrStorage(store_path).n_episodes == 1 and len(ZarrStorage(store_path)) == 10
+    assert "note" not in ZarrStorage(store_path).attributes  # the refused call set nothing
+    storage.set(slice(10, 13), frames)  # rows that continue the store: one new episode
+    again = ZarrStorage(store_path)
+    assert again.n_episodes == 2 and again.episode_bounds(1) == (10, 13)
+    np.testing.assert_array_equal(again.read_rows("joint_pos", 10, 13), frames["joint_pos"].numpy())
+    with pytest.raises(IndexError, match="episode 2 out of range: the store has 2"):
+        again.episode_bounds(2)
