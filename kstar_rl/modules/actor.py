@@ -184,9 +184,10 @@ class KStarActor(TensorDictModuleBase):
         elif need.any():
             index = need.nonzero().squeeze(-1)
             chunk, joints = self._sample(flat[index.to(flat.device)])
-            self._chunk[index] = chunk.to(home)
-            if joints is not None:
-                self._joints[index] = joints.to(home)
+            with torch.inference_mode():  # the plans are inference tensors (`sample`'s)
+                self._chunk[index] = chunk.to(home)
+                if joints is not None:
+                    self._joints[index] = joints.to(home)
             self._next[index] = 0
         step = self._next.clone()
         self._next += 1

@@ -138,3 +138,73 @@ def test_small_cpu_batches_sample_on_one_thread_and_the_setting_is_restored():
         torch.set_num_threads(before)
     with pytest.raises(ValueError, match="threads must be a positive integer or None, got 0"):
         KStarActor(model, threads=0)
+
+
+def test_rows_sample_alone_what_they_sample_together_and_plans_restart_per_row():
+    """Deterministic sampling gives each row what it gets alone (ParallelEnv workers sample
+    what one env would), RANDOM sampling is fresh, any batch shape maps to actions of that
+    shape, and with ``n_execute=2`` only the rows that start an episode or finished their plan
+    sample again."""
+    from kstar_rl.modules.example_batch import policy_batch
+
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu(chunk=3)).eval()
+    batch = policy_batch(batch=3, chunk=3).select("observation")
+    actor = KStarActor(model, steps=2, seed=7)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        together = actor(batch.clone())
+        alone = [actor(batch[i : i + 1].clone()) for i in range(3)]
+        unbatched = actor(batch[1].clone())  # batch [] -> an action of the env's shape
+        grid = actor(torch.stack([batch[:2], batch[1:]]).clone())  # batch [2, 2]
+        other_seed = KStarActor(model, steps=2, seed=8)(batch.clone())
+    for i in range(3):
+        torch.testing.assert_close(together["action"][i], alone[i]["action"][0])
+        torch.testing.assert_close(together["action_chunk"][i], alone[i]["action_chunk"][0])
+    assert unbatched["action"].shape == (16,) and unbatched["action_chunk"].shape == (3, 16)
+    torch.testing.assert_close(unbatched["action"], together["action"][1])
+    assert grid["action"].shape == (2, 2, 16) and grid["predicted_joint_pos"].shape == (2, 2, 3, 14)
+    torch.testing.assert_close(grid["action"][1, 0], together["action"][1])
+    assert not torch.allclose(other_seed["action"], together["action"])  # the seed is used
+    with set_exploration_type(ExplorationType.RANDOM):
+        first, second = actor(batch.clone())["action"], actor(batch.clone())["action"]
+    assert not torch.allclose(first, second)  # fresh noise at every call
+
+    planner = KStarActor(model, steps=2, n_execute=2)
+    rows = batch.clone()
+    rows.set("is_init", torch.tensor([[True], [True], [True]]))
+    calls = []
+    original = model.sample
+    model.sample = lambda observation, *a, **k: (
+        calls.append(len(observation)) or original(observation, *a, **k)
+    )
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        planned = planner(rows.clone())["action_chunk"]
+        rows.set("is_init", torch.tensor([[False], [True], [False]]))
+        second = planner(rows.clone())  # row 1 restarts; rows 0 and 2 execute keyframe 2
+        third = planner(rows.set("is_init", torch.zeros(3, 1, dtype=torch.bool)).clone())
+    assert calls == [3, 1, 2]  # all, the restarted row, the two whose plans ran out
+    torch.testing.assert_close(second["action"][0], planned[0, 1])
+    torch.testing.assert_close(second["action"][2], planned[2, 1])
+    torch.testing.assert_close(second["action"][1], planned[1, 0])  # the same observation
+    torch.testing.assert_close(third["action"][1], planned[1, 1])  # row 1's new plan, 2nd
+
+
+def test_posture_in_action_appends_the_joint_heads_angles_or_nan_without_it():
+    from kstar_rl.modules.example_batch import policy_batch
+
+    batch = policy_batch(batch=2).select("observation")
+    with_head = KStarActor(KStarDiffuser(KStarConfig.cpu()).eval(), steps=2, posture_in_action=True)
+    assert with_head.action_dim == 16 + 14
+    assert with_head.out_keys == ["action", "action_chunk", "predicted_joint_pos"]
+    out = with_head(batch.clone())
+    torch.testing.assert_close(out["action"][:, 16:], out["predicted_joint_pos"][:, 0])
+    torch.testing.assert_close(out["action"][:, :16], out["action_chunk"][:, 0])
+    without = KStarActor(
+        KStarDiffuser(KStarConfig.cpu().dp_ee()).eval(), steps=2, posture_in_action=True
+    )
+    assert without.out_keys == ["action", "action_chunk"] and without.action_dim == 30
+    action = without(policy_batch(batch=2).select("observation"))["action"]
+    assert (
+        action.shape == (2, 30) and action[:, 16:].isnan().all() and action[:, :16].isfinite().all()
+    )
+    assert KStarActor(KStarDiffuser(KStarConfig.cpu()).eval()).action_dim == 16
