@@ -71,3 +71,85 @@ def test_compiled_sampling_equals_eager_sampling():
     eager = chunk(KStarActor(model, steps=5))
     compiled = chunk(KStarActor(model, steps=5, compile=True))
     torch.testing.assert_close(compiled, eager, rtol=1e-4, atol=1e-5)
+
+
+def test_training_noise_is_ddpms_forward_process():
+    diffusion = ChunkDiffusion(100, "squaredcos_cap_v2", "epsilon")
+    clean = torch.rand(64, 2, 20, dtype=torch.float64) * 2 - 1
+    noisy, noise, step = diffusion.add_noise(clean, torch.Generator().manual_seed(0))
+    assert step.shape == (64,) and step.min() >= 0 and step.max() <= 99 and len(step.unique()) > 20
+    alpha = diffusion.scheduler.alphas_cumprod.double()[step].view(-1, 1, 1)
+    torch.testing.assert_close(noisy, alpha.sqrt() * clean + (1 - alpha).sqrt() * noise)
+    assert noisy.dtype == noise.dtype == torch.float64
+    again = diffusion.add_noise(clean, torch.Generator().manual_seed(0))
+    assert all(torch.equal(a, b) for a, b in zip(again, (noisy, noise, step), strict=True))
+    assert diffusion.target(clean, noise) is noise
+    assert ChunkDiffusion(100, prediction_type="sample").target(clean, noise) is clean
+
+
+def test_samplers_their_timesteps_and_refusals():
+    diffusion = ChunkDiffusion(100)
+    assert diffusion.timesteps("ddim", 1).tolist() == [99]  # trailing: from t = T - 1
+    assert diffusion.timesteps("ddim", 10).tolist() == list(range(99, 0, -10))
+    assert diffusion.timesteps("ddpm", 100).tolist() == list(range(99, -1, -1))
+    assert diffusion.sampler("ddim", 10) is diffusion.sampler("ddim", 10)  # built once
+    assert type(diffusion.sampler("ddpm", 5)).__name__ == "DDPMScheduler"
+    with pytest.raises(ValueError, match=r"sampler must be one of \['ddim', 'ddpm'\], got 'euler'"):
+        diffusion.sampler("euler", 10)
+    for steps in (0, 101):
+        with pytest.raises(
+            ValueError, match=rf"inference steps must be in \[1, 100\], got {steps}"
+        ):
+            diffusion.sampler("ddim", steps)
+    assert diffusion.sampler("ddim", 100).config.clip_sample  # every sampler clips like training
+
+
+@pytest.mark.parametrize("kind", ["ddim", "ddpm"])
+def test_a_perfect_clean_prediction_is_what_sampling_returns(kind):
+    """With the denoiser predicting the clean chunk, a chain whose every prediction is c ends
+    at c (DDIM exactly; DDPM's last step adds no noise), clipped to [-1, 1]."""
+    diffusion = ChunkDiffusion(100, prediction_type="sample")
+    target = torch.linspace(-0.9, 0.9, 40).reshape(1, 2, 20)
+    seen = []
+
+    def denoise(x, k):
+        seen.append(k)
+        return target.expand_as(x)
+
+    out = diffusion.sample(denoise, (3, 2, 20), kind, 10, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(out, target.expand(3, 2, 20), atol=1e-5, rtol=0)
+    assert seen == list(range(10))  # each step's index, in order
+    beyond = diffusion.sample(lambda x, k: torch.full_like(x, 5.0), (1, 2, 20), kind, 10)
+    assert torch.equal(beyond, torch.ones(1, 2, 20))
+
+
+def test_each_rows_noise_comes_from_its_own_generator():
+    diffusion = ChunkDiffusion(100)
+
+    def denoise(x, k):
+        return 0.1 * x
+
+    rows = [torch.Generator().manual_seed(s) for s in (1, 2)]
+    both = diffusion.sample(denoise, (2, 2, 20), "ddim", 4, rows)
+    alone = diffusion.sample(denoise, (1, 2, 20), "ddim", 4, [torch.Generator().manual_seed(2)])
+    torch.testing.assert_close(both[1:], alone)
+    assert not torch.allclose(both[0], both[1])
+
+
+def test_the_chain_on_the_table_is_the_update_step_by_step():
+    from kstar_rl.modules.diffusion import ddim_chain
+
+    for prediction_type in ("epsilon", "sample"):
+        diffusion = ChunkDiffusion(100, prediction_type=prediction_type)
+        update = diffusion.ddim_update(10)
+        x = torch.randn(2, 2, 20, generator=torch.Generator().manual_seed(3))
+
+        def denoise(sample, k):
+            return torch.sin(sample * (k + 1))
+
+        expected = x
+        for k in range(10):
+            expected = update(denoise(expected, k), k, expected)
+        chained = ddim_chain(denoise, x, update.table(), prediction_type == "epsilon", update.clip)
+        torch.testing.assert_close(chained, expected.clamp(-1, 1), rtol=0, atol=1e-6)
+        assert update.table() is update.table("cpu") and update.table().shape == (10, 4)
