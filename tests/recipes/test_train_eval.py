@@ -98,6 +98,27 @@ def test_gradient_clipping_bounds_the_gradients_norm(store, tmp_path):
     assert gradient_norm(free / 10) == pytest.approx(free / 10, rel=1e-4)
 
 
+def test_a_non_finite_loss_stops_training_before_the_update(store, tmp_path):
+    """A batch whose loss is not finite raises, naming the loss and the step, before the
+    optimiser, the schedule or the EMA move (nothing of it spreads into the weights)."""
+    run = build_run(settings(store, tmp_path / "nan", 2))
+    train_step(run, run.buffer.sample())
+    batch = run.buffer.sample()
+    batch["target_joint_pos"][0, 0, 0] = float("nan")  # the joint term's target
+    weights = {k: v.clone() for k, v in run.model.state_dict().items()}
+    ema = {k: v.clone() for k, v in run.ema.state_dict().items()}
+    rate = run.schedule.get_last_lr()
+    with pytest.raises(
+        FloatingPointError, match="loss is nan at step 1: stopping before it spreads"
+    ):
+        train_step(run, batch)
+    assert run.step == 1 and len(run.losses) == 1 and run.schedule.get_last_lr() == rate
+    for key, value in run.model.state_dict().items():
+        torch.testing.assert_close(value, weights[key], rtol=0, atol=0, msg=key)
+    for key, value in run.ema.state_dict().items():
+        torch.testing.assert_close(value, ema[key], rtol=0, atol=0, msg=key)
+
+
 def test_a_validation_split_is_held_out_and_the_best_evaluation_kept(store, tmp_path):
     result = train(
         settings(
