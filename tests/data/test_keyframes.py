@@ -138,3 +138,53 @@ def test_every_boundary_of_the_rule_on_a_hand_made_trajectory():
     assert discover_keyframes(late, np.arange(10.0)[:, None], np.zeros((10, 1))).tolist() == [9]
     single = discover_keyframes(np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, 1)))
     assert single.dtype == np.int64 and single.tolist() == []
+
+
+def test_a_stop_back_at_the_previous_keyframe_and_the_last_two_stops():
+    """A stop back within ``min_motion`` of the previous keyframe is dropped even where the
+    stop between them moved (P, Z, X: Z is dropped for X, X for P); of the last two stops
+    within ``min_motion`` of each other the first is dropped (its following stop, not the
+    episode's end, decides); a stop at frame 1 is a keyframe."""
+    rule = KeyframeRule(velocity_threshold=0.125, rest_threshold=0.0078125, min_motion=0.015625)
+    moving, rest = 1.0, 0.00390625
+    n = 40
+    speed = np.full(n, moving)
+    position = 0.1 * np.arange(n)
+    stops = (
+        (6, 1.0),
+        (12, 1 + 5 / 256),
+        (18, 1 + 2 / 256),
+        (24, 3.0),
+        (30, 5.0),
+        (36, 5 + 2 / 256),
+    )
+    for frame, value in stops:
+        speed[[frame - 1, frame]] = rest
+        position[frame] = value
+    gripper = np.zeros((n, 1))
+    keyframes = discover_keyframes(speed[:, None], position[:, None], gripper, rule)
+    # 12 moved from 6 but is within min_motion of 18; 18 is back within it of 6; 30 is
+    # within it of 36, the last stop (the end, frame 39, is far from both)
+    assert keyframes.tolist() == [6, 24, 36, 39]
+
+    early = np.full(20, moving)
+    early[1] = rest
+    jump = 0.1 * np.arange(20.0)
+    jump[1] = 0.5  # at rest, moved from frame 0: the episode's first keyframe
+    assert discover_keyframes(early[:, None], jump[:, None], np.zeros((20, 1)), rule).tolist() == [
+        1,
+        19,
+    ]
+
+
+def test_discovery_refuses_misaligned_inputs_by_their_shapes():
+    message = (
+        r"joint_vel, joint_pos and gripper_state must share a non-empty time axis, got "
+        r"\(5, 3\), \(4, 3\), \(5, 2\)"
+    )
+    with pytest.raises(ValueError, match=message):
+        discover_keyframes(np.zeros((5, 3)), np.zeros((4, 3)), np.ones((5, 2)))
+    with pytest.raises(ValueError, match=r"got \(0, 3\), \(0, 3\), \(0, 2\)"):
+        discover_keyframes(np.zeros((0, 3)), np.zeros((0, 3)), np.ones((0, 2)))
+    with pytest.raises(ValueError, match=r"got \(5, 3\), \(5, 3\), \(4, 2\)"):
+        discover_keyframes(np.zeros((5, 3)), np.zeros((5, 3)), np.ones((4, 2)))
