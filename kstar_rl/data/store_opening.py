@@ -80,6 +80,12 @@ class StoreOpening:
         self._reader = ChunkedReader(self.max_cache_bytes, source=self.store_path)
         self._arrays: dict[str, zarr.Array] = {}
         if not self.foreign and not self._layout_complete():
+            if self._info.get("keys"):  # a first episode registered them: damage, not a
+                # creation cut short; completing the layout would drop every episode
+                raise StoreError(
+                    f"{self.store_path!r} is damaged: {self._missing_layout()} missing, but "
+                    "its keys are registered (an episode was written); not opened"
+                )
             if self.mode == "r":  # creation was interrupted: no episode can have been written
                 self._open_empty()
                 return
@@ -128,6 +134,14 @@ class StoreOpening:
             and meta is not None
             and all(name in meta for name in layout.META_ARRAYS)
         )
+
+    def _missing_layout(self) -> list[str]:
+        """The groups and meta arrays of the layout that are absent."""
+        meta = self._root.get(layout.META_GROUP)
+        missing = [g for g in (layout.DATA_GROUP, layout.META_GROUP) if g not in self._root]
+        if meta is not None:
+            missing += [f"{layout.META_GROUP}/{n}" for n in layout.META_ARRAYS if n not in meta]
+        return missing
 
     def _complete_layout(self) -> None:
         """Create whatever of ``data/``, ``meta/`` and the meta arrays is missing."""

@@ -156,3 +156,47 @@ def test_a_corrupted_chunk_met_by_the_statistics_pass_is_named(store):
     storage._info.pop("statistics", None)  # as a store whose statistics were never written
     with pytest.raises(StoreError, match=r"array 'data/joint_pos' rows 0\.\.30 could not be read"):
         storage.statistics(write=False)
+
+
+def _shorten_meta(path: str, name: str, keep: int) -> None:
+    meta = zarr.open_group(path, mode="a")["meta"]
+    kept = meta[name][:keep]
+    del meta[name]
+    meta.create_array(name, data=kept, fill_value=-1)
+
+
+@pytest.mark.parametrize(
+    "name, keep, named",
+    [
+        ("episode_seed", 2, "'meta/episode_seed' has 2 entries but 3 episodes are committed"),
+        ("keyframe_ends", 1, "'meta/keyframe_ends' has 1 entries but 3 episodes are committed"),
+        ("keyframe_index", 2, "'meta/keyframe_index' has 2 entries but keyframe_ends needs 3"),
+    ],
+)
+def test_meta_arrays_shorter_than_the_committed_episodes_are_refused_by_name(
+    store, name, keep, named
+):
+    _shorten_meta(store, name, keep)
+    with pytest.raises(StoreError, match=named):
+        ZarrStorage(store)
+
+
+def test_what_is_not_a_store_is_refused_as_such(store, tmp_path):
+    meta = zarr.open_group(store, mode="a")["meta"]
+    del meta["episode_ends"]
+    damaged = r"is damaged: \['meta/episode_ends'\] missing, but its keys are registered"
+    for mode in ("r", "a"):  # never read as empty, never completed into an empty store
+        with pytest.raises(StoreError, match=damaged):
+            ZarrStorage(store, mode=mode)
+    del zarr.open_group(store, mode="a")["meta"]
+    with pytest.raises(StoreError, match=r"\['meta'\] missing"):
+        ZarrStorage(store, mode="a")
+    assert zarr.open_group(store, mode="r")["data/joint_pos"].shape[0] == sum(LENGTHS)
+    empty = str(tmp_path / "empty.zarr")
+    zarr.open_group(empty, mode="w")  # a Zarr group, neither ours nor Diffusion Policy's
+    with pytest.raises(StoreError, match="is not a demonstration store: it has neither"):
+        ZarrStorage(empty)
+    with pytest.raises(StoreError, match="no demonstration store at"):
+        ZarrStorage(str(tmp_path / "absent.zarr"))
+    marked = ZarrStorage(empty, mode="a", attributes=ATTRIBUTES)  # writable: marked as ours
+    assert marked.n_episodes == 0 and ZarrStorage(empty).n_episodes == 0
