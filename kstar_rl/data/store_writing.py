@@ -223,6 +223,8 @@ class StoreWriting:
         arrays = {path: self._as_stored(path, value) for path, value in arrays.items()}
         for path, value in arrays.items():
             _write_rows(self._arrays[path], rows, value)
+        if self._info.get("statistics"):  # they cover the rows as they were
+            self._set_info(statistics=None)
         self._reader.clear()
         if self._cached is not None:
             given = {p: self._as_given(p, v) for p, v in arrays.items()}

@@ -242,6 +242,22 @@ def test_a_lazy_reader_holding_decoded_chunks_reads_an_in_place_write(store_path
     np.testing.assert_allclose(after["joint_pos"][4:].numpy(), before["joint_pos"][4:].numpy())
 
 
+def test_statistics_follow_an_in_place_write(store_path):
+    """Stored statistics cover the rows as written: an in-place write of the same number of
+    rows makes them stale, so they are recomputed (before, the frame count alone decided)."""
+    rng = np.random.default_rng(4)
+    storage = _write(store_path, [synthetic_episode(rng, 10)])
+    before = storage.statistics()["joint_pos"]["max"]
+    rows = storage.get(slice(2, 4)).exclude("episode")
+    rows["joint_pos"][:] = 100.0
+    storage.set(slice(2, 4), rows)
+    for reader in (storage, ZarrStorage(store_path)):
+        after = reader.statistics()["joint_pos"]
+        assert torch.equal(after["max"], torch.full_like(before, 100.0))
+    written = zarr.open_group(store_path, mode="r").attrs[layout.ATTRIBUTES_KEY]["statistics"]
+    assert written["keys"]["joint_pos"]["max"] == [100.0] * 4  # written back, recomputed
+
+
 def test_uncommitted_rows_are_ignored_and_dropped(store_path):
     rng = np.random.default_rng(6)
     episodes = [synthetic_episode(rng, 15), synthetic_episode(rng, 15)]
