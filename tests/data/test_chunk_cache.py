@@ -4,12 +4,16 @@ cached, the least recently used evicted first within the byte budget, chunks too
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import zarr
+import zarr.storage
 
 from kstar_rl.data.chunk_cache import ChunkedReader
 from kstar_rl.data.chunk_decoder import SyncChunkDecoder
+from kstar_rl.data.layout import StoreError
 
 ROWS, STEP, WIDTH = 30, 4, 5  # 8 chunks of 4 rows x 5 float32: 80 bytes each, the last 2 rows
 CHUNK_BYTES = STEP * WIDTH * 4
@@ -101,3 +105,70 @@ def test_uncached_spans_equal_zarrs(array):
 def test_a_negative_budget_is_refused_by_value():
     with pytest.raises(ValueError, match="max_bytes must be >= 0, got -1"):
         ChunkedReader(-1)
+
+
+def _memory_array(rows=ROWS, step=STEP):
+    """The same rows in a Zarr array without a synchronous decoder (an in-memory store, as
+    object stores are): the reader keeps Zarr's own read path."""
+    root = zarr.open_group(zarr.storage.MemoryStore(), mode="w")
+    data = np.arange(rows * WIDTH, dtype=np.float32).reshape(rows, WIDTH)
+    out = root.create_array("x", shape=data.shape, chunks=(step, WIDTH), dtype=data.dtype)
+    out[:] = data
+    assert SyncChunkDecoder.of(out) is None
+    return out
+
+
+def test_zarrs_own_path_reads_caches_and_decodes_alike():
+    array = _memory_array()
+    reader = ChunkedReader(100 * CHUNK_BYTES)
+    rows = np.array([1, 5, 6, 29])
+    np.testing.assert_array_equal(reader.read("x", array, rows), array[rows.tolist()])
+    assert reader.cached_bytes == 2 * CHUNK_BYTES + 2 * WIDTH * 4  # chunks 0, 1 and the last
+    for start, stop in ((0, 30), (5, 9), (6, 27), (9, 9)):
+        np.testing.assert_array_equal(reader.decode("x", array, start, stop), array[start:stop])
+    frames = _memory_array(rows=6, step=1)  # one frame a chunk, no decoder
+    np.testing.assert_array_equal(reader.read("f", frames, np.array([0, 4])), frames[[0, 4]])
+
+
+def test_frames_are_read_through_whatever_the_budget_and_spans_cut_mid_chunk(tmp_path):
+    root = zarr.open_group(str(tmp_path / "frames.zarr"), mode="w")
+    frames = root.create_array("f", shape=(6, 3, 2), chunks=(1, 3, 2), dtype=np.uint8)
+    frames[:] = np.arange(36, dtype=np.uint8).reshape(6, 3, 2)
+    reader = ChunkedReader(1 << 30)
+    np.testing.assert_array_equal(reader.read("f", frames, np.array([1, 4])), frames[[1, 4]])
+    assert reader.cached_bytes == 0  # a frame per chunk is never kept
+    empty = reader.read("f", frames, np.array([], dtype=np.int64))
+    assert empty.shape == (0, 3, 2) and empty.dtype == np.uint8
+    pairs = root.create_array("p", shape=(9, 2), chunks=(2, 2), dtype=np.int64)
+    pairs[:] = np.arange(18).reshape(9, 2)
+    through = ChunkedReader(0)  # two rows a chunk, nothing kept: read through
+    np.testing.assert_array_equal(through.read("p", pairs, np.array([0, 3, 8])), pairs[[0, 3, 8]])
+    whole = root.create_array("w", shape=(32, 2), chunks=(4, 2), dtype=np.int64)  # 8 full chunks
+    whole[:] = np.arange(64).reshape(32, 2)
+    for start, stop in ((0, 32), (5, 9), (6, 27), (28, 32)):
+        np.testing.assert_array_equal(through.decode("w", whole, start, stop), whole[start:stop])
+
+
+def test_every_read_path_names_the_damaged_chunk_and_its_rows(array, tmp_path):
+    path = Path(array.store.root) / "x" / array.metadata.encode_chunk_key((1, 0))
+    path.write_bytes(b"not a chunk")  # chunk 1: rows [4, 8)
+    damaged = r"^'': 'data/x' chunk 1 \(rows \[4, 8\)\) cannot be decoded: RuntimeError: Zstd"
+    cached, through = ChunkedReader(100 * CHUNK_BYTES), ChunkedReader(0)
+    for read in (
+        lambda: cached.read("x", array, np.array([0, 5])),
+        lambda: through.read("x", array, np.array([6])),
+        lambda: cached.decode("x", array, 2, 10),
+    ):
+        with pytest.raises(StoreError, match=damaged):
+            read()
+    np.testing.assert_array_equal(cached.read("x", array, np.array([0, 9])), array[[0, 9]])
+
+    def failing():
+        raise RuntimeError("the store went away")
+
+    reader = ChunkedReader(0, source="s.zarr")  # rows whose chunks decode alone: the read failed
+    with pytest.raises(StoreError) as raised:
+        reader._decoded("x", array, np.array([21, 29, 25]), failing)
+    assert str(raised.value) == (
+        "'s.zarr': 'data/x' rows 21..29 could not be read: RuntimeError: the store went away"
+    )
