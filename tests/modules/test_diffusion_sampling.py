@@ -26,8 +26,35 @@ def test_ddim_update_is_the_schedulers_step(prediction_type, steps):
 def test_ddim_update_refuses_what_it_does_not_cover():
     scheduler = ChunkDiffusion(100, prediction_type="epsilon").sampler("ddim", 10)
     scheduler.register_to_config(prediction_type="v_prediction")
-    with pytest.raises(ValueError, match="v_prediction"):
+    refused = (
+        r"^DDIMUpdate covers clipping and the epsilon / sample predictions, got "
+        r"thresholding=False, prediction_type='v_prediction'$"
+    )
+    with pytest.raises(ValueError, match=refused):
         DDIMUpdate(scheduler)
+    scheduler.register_to_config(prediction_type="epsilon", thresholding=True)
+    with pytest.raises(ValueError, match="got thresholding=True, prediction_type='epsilon'"):
+        DDIMUpdate(scheduler)
+
+
+def test_without_clipping_the_update_leaves_predictions_and_the_chain_clamps_its_end():
+    """A scheduler that does not clip gives an update with no clip; the chain still ends
+    clamped to [-1, 1], the action range (what the clipped predictions give anyway)."""
+    from kstar_rl.modules.diffusion import ddim_chain
+
+    scheduler = ChunkDiffusion(100, prediction_type="sample").sampler("ddim", 4)
+    scheduler.register_to_config(clip_sample=False)
+    update = DDIMUpdate(scheduler)
+    assert update.clip is None
+    far = torch.full((1, 2, 20), 3.0)
+    assert torch.equal(update(far, 3, torch.zeros(1, 2, 20)), far)  # the last step: the output
+    chained = ddim_chain(lambda x, k: torch.full_like(x, 3.0), torch.zeros(1, 2, 20),
+                         update.table(), False, None)  # fmt: skip
+    assert torch.equal(chained, torch.ones(1, 2, 20))
+    low = ddim_chain(lambda x, k: torch.full_like(x, -3.0), torch.zeros(1, 2, 20),
+                     update.table(), False, None)  # fmt: skip
+    assert torch.equal(low, -torch.ones(1, 2, 20))
+    assert ChunkDiffusion().train_steps == 100  # the paper's forward steps, the default
 
 
 def _model_and_observation():
