@@ -130,9 +130,10 @@ def test_small_cpu_batches_sample_on_one_thread_and_the_setting_is_restored():
     torch.set_num_threads(2)
     try:
         KStarActor(model, steps=2)(policy_batch(batch=1).select("observation"))
+        KStarActor(model, steps=2)(policy_batch(batch=8).select("observation"))
         KStarActor(model, steps=2)(policy_batch(batch=9).select("observation"))
         KStarActor(model, steps=2, threads=2)(policy_batch(batch=1).select("observation"))
-        assert seen == [1, 1, 2, 2, 2, 2]  # one row, nine rows (torch's 2), forced 2
+        assert seen == [1, 1, 1, 1, 2, 2, 2, 2]  # 1 and 8 rows, 9 rows (torch's 2), forced 2
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
@@ -177,16 +178,21 @@ def test_rows_sample_alone_what_they_sample_together_and_plans_restart_per_row()
     model.sample = lambda observation, *a, **k: (
         calls.append(len(observation)) or original(observation, *a, **k)
     )
+    later = policy_batch(batch=3, chunk=3, seed=9).select("observation")  # a new view
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        planned = planner(rows.clone())["action_chunk"]
-        rows.set("is_init", torch.tensor([[False], [True], [False]]))
-        second = planner(rows.clone())  # row 1 restarts; rows 0 and 2 execute keyframe 2
-        third = planner(rows.set("is_init", torch.zeros(3, 1, dtype=torch.bool)).clone())
-    assert calls == [3, 1, 2]  # all, the restarted row, the two whose plans ran out
+        first = planner(rows.clone())
+        planned, planned_joints = first["action_chunk"], first["predicted_joint_pos"]
+        later.set("is_init", torch.tensor([[False], [True], [False]]))
+        second = planner(later.clone())  # row 1 restarts; rows 0 and 2 execute keyframe 2
+        third = planner(later.set("is_init", torch.zeros(3, 1, dtype=torch.bool)).clone())
+        fresh = KStarActor(model, steps=2)(later[1:2].clone())  # row 1's new plan alone
+    assert calls == [3, 1, 2, 1]  # all, the restarted row, the two run out, row 1 alone
     torch.testing.assert_close(second["action"][0], planned[0, 1])
     torch.testing.assert_close(second["action"][2], planned[2, 1])
-    torch.testing.assert_close(second["action"][1], planned[1, 0])  # the same observation
-    torch.testing.assert_close(third["action"][1], planned[1, 1])  # row 1's new plan, 2nd
+    torch.testing.assert_close(second["action"][1], fresh["action"][0])
+    torch.testing.assert_close(second["predicted_joint_pos"][1], fresh["predicted_joint_pos"][0])
+    torch.testing.assert_close(second["predicted_joint_pos"][0], planned_joints[0])
+    torch.testing.assert_close(third["action"][1], fresh["action_chunk"][0, 1])  # its 2nd
 
 
 def test_posture_in_action_appends_the_joint_heads_angles_or_nan_without_it():
@@ -208,3 +214,71 @@ def test_posture_in_action_appends_the_joint_heads_angles_or_nan_without_it():
         action.shape == (2, 30) and action[:, 16:].isnan().all() and action[:, :16].isfinite().all()
     )
     assert KStarActor(KStarDiffuser(KStarConfig.cpu()).eval()).action_dim == 16
+
+
+def test_ensembling_rows_together_is_ensembling_each_alone():
+    """Temporal ensembling is per row: a batch of two envs executes what each would alone,
+    also when one row starts a new episode in the middle."""
+    from kstar_rl.modules.example_batch import policy_batch
+
+    torch.manual_seed(0)
+    model = KStarDiffuser(KStarConfig.cpu(chunk=3)).eval()
+    together = KStarActor(model, steps=2, ensemble=0.3)
+    alone = [KStarActor(model, steps=2, ensemble=0.3) for _ in range(2)]
+    starts = ([True, True], [False, False], [False, True], [False, False])
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for call, started in enumerate(starts):
+            rows = policy_batch(batch=2, chunk=3, seed=call).select("observation")
+            rows.set("is_init", torch.tensor(started).reshape(2, 1))
+            both = together(rows.clone())
+            assert both["action"].shape == (2, 16)
+            for i in range(2):
+                one = alone[i](rows[i : i + 1].clone())
+                torch.testing.assert_close(both["action"][i], one["action"][0])
+                torch.testing.assert_close(
+                    both["predicted_joint_pos"][i], one["predicted_joint_pos"][0]
+                )
+
+
+def test_the_actors_settings_reach_the_sampler_and_bad_ones_are_refused():
+    from kstar_rl.modules.example_batch import policy_batch
+
+    model = KStarDiffuser(KStarConfig.cpu(chunk=3)).eval()
+    calls = []
+    model.sample = lambda observation, steps, sampler, generators, **extra: (
+        calls.append((len(observation), steps, sampler, extra))
+        or (torch.zeros(len(observation), 3, 16), None)
+    )
+    KStarActor(model, steps=3, sampler="ddpm", compile=True)(
+        policy_batch(batch=2).select("observation")
+    )
+    KStarActor(model)(policy_batch(batch=1).select("observation"))
+    assert calls == [(2, 3, "ddpm", {"compiled": True}), (1, None, None, {})]
+    assert KStarActor(model, compile=True).compile is True and KStarActor(model).compile is False
+    assert KStarActor(model).seed == 0
+    assert "is_init" not in KStarActor(model).in_keys
+    assert "is_init" in KStarActor(model, n_execute=2).in_keys
+    assert "is_init" in KStarActor(model, ensemble=0.0).in_keys  # k = 0: a plain mean
+    assert KStarActor(model, n_execute=3).n_execute == 3  # the whole chunk
+    assert KStarActor(model, threads=1).threads == 1
+    refused = {
+        "threads must be a positive integer or None, got True": dict(threads=True),
+        "threads must be a positive integer or None, got 1.0": dict(threads=1.0),
+        "n_execute must be an integer, got True": dict(n_execute=True),
+        "n_execute must be an integer, got 1.5": dict(n_execute=1.5),
+        r"n_execute must be in 1\.\.3 \(the chunk\), got 0": dict(n_execute=0),
+        "ensemble must be a finite weight k >= 0, got inf": dict(ensemble=float("inf")),
+        "ensemble must be a finite weight k >= 0, got True": dict(ensemble=True),
+        "ensemble must be a finite weight k >= 0, got 'x'": dict(ensemble="x"),
+        "ensemble replans at every keyframe: n_execute must be 1, got 2": dict(
+            ensemble=0.1, n_execute=2
+        ),
+    }
+    for message, settings in refused.items():
+        with pytest.raises(ValueError, match=f"^{message}$"):
+            KStarActor(model, **settings)
+    with pytest.raises(
+        KeyError,
+        match=r"n_execute=2 needs 'is_init' .*\(append torchrl's InitTracker\(\) to the env\)",
+    ):
+        KStarActor(model, n_execute=2)(policy_batch(batch=1).select("observation"))
