@@ -184,10 +184,11 @@ class KStarActor(TensorDictModuleBase):
         elif need.any():
             index = need.nonzero().squeeze(-1)
             chunk, joints = self._sample(flat[index.to(flat.device)])
-            with torch.inference_mode():  # the plans are inference tensors (`sample`'s)
-                self._chunk[index] = chunk.to(home)
-                if joints is not None:
-                    self._joints[index] = joints.to(home)
+            # out of place: earlier calls' outputs hold the old plans (and `sample`'s are
+            # inference tensors, which may not be written outside inference mode)
+            self._chunk = self._chunk.index_put((index,), chunk.to(home))
+            if joints is not None:
+                self._joints = self._joints.index_put((index,), joints.to(home))
             self._next[index] = 0
         step = self._next.clone()
         self._next += 1
