@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -253,7 +255,11 @@ def test_shards_splits_and_refusals_of_the_sampler(storage):
     assert anchors_of(KeyframeWindowSampler(0, 1, held_out=[0])) == anchors[1]
     assert anchors_of(KeyframeWindowSampler(0, 1, only=[0])) == anchors[0]
     assert KeyframeWindowSampler(0, 1, only=[0, 1], held_out=[1]).episodes(storage) == [0]
-    with pytest.raises(RuntimeError, match=r"shard \(0, 1\) of the storage \(2 episodes\)"):
+    empty = (
+        r"^shard \(0, 1\) of the storage \(2 episodes\) holds no keyframe window \(no episode "
+        r"with keyframes\)$"
+    )
+    with pytest.raises(RuntimeError, match=empty):
         KeyframeWindowSampler(0, 1, held_out=[0, 1]).windows(storage)
     assert KeyframeWindowSampler(2, 3, command_lag=None).window == 6  # n + 1 + m
     assert KeyframeWindowSampler(2, 3, command_lag=0).window == 9  # and a command per target
@@ -286,6 +292,31 @@ def test_shards_splits_and_refusals_of_the_sampler(storage):
             KeyframeWindowSampler(**settings)
     assert KeyframeWindowSampler(0, 1, command_lag=0).window == 3  # 0 and (0, 1) are fine
     assert KeyframeWindowSampler(0, 1, shard=(0, 1)).shard == (0, 1)
+    defaults = KeyframeWindowSampler()
+    assert (defaults.history, defaults.chunk) == (2, 2)
+
+
+def test_the_window_table_is_per_storage_and_weighted_draws_follow_the_buffers_generator(
+    store_path, tmp_path
+):
+    """Two stores of one length get their own windows from one sampler; a keyframe at an
+    episode's first frame is its start, not a second anchor; weighted draws are reproducible
+    from the sampler's generator."""
+    rng = np.random.default_rng(3)
+    other = ZarrStorage(str(tmp_path / "other.zarr"), mode="a", attributes=ATTRIBUTES)
+    other.append_episode(synthetic_episode(rng, 20), keyframes=[0, 9, 19])  # 0: the start
+    first = ZarrStorage(store_path, mode="a", attributes=ATTRIBUTES)
+    first.append_episode(synthetic_episode(rng, 20), keyframes=[5, 12, 19])
+    sampler = KeyframeWindowSampler(0, 1, command_lag=None)
+    assert sampler.windows(first)[0].tolist() == [[0, 5], [5, 12], [12, 19]]
+    assert sampler.windows(other)[0].tolist() == [[0, 9], [9, 19]]
+    weighted = KeyframeWindowSampler(0, 1, command_lag=None, start_weight=3.0)
+    draws = []
+    for _ in range(2):
+        weighted._rng = torch.Generator().manual_seed(11)
+        torch.manual_seed(len(draws))  # torch's own stream differs between the two
+        draws.append(weighted.sample(first, 64)[0])
+    assert torch.equal(draws[0], draws[1])
 
 
 def test_the_transform_names_what_it_refuses(storage):
@@ -312,16 +343,32 @@ def test_the_transform_names_what_it_refuses(storage):
         KeyframeWindow(2, 2)(frames[:, :5])
     with pytest.raises(ValueError, match=r"got \[7\]"):
         KeyframeWindow(2, 2)(frames[0])
-    with pytest.raises(KeyError, match="window frames lack 'joint_command', the joints"):
+    lacking = (
+        "window frames lack 'joint_command', the joints the controller's IK solved for each "
+        "command (the kinematic target of commanded labels); the store predates it: collect it "
+        "again (recipes/collect_demos.py) or train with joint_target='measured'"
+    )
+    with pytest.raises(KeyError, match=f'^"{re.escape(lacking)}"$'):
         KeyframeWindow(2, 2, observation_keys=("joint_pos",))(frames.exclude("joint_command"))
     no_joint_target = KeyframeWindow(2, 2, observation_keys=("joint_pos",), joint_target="measured")
     assert not no_joint_target.reads_joint_command
     assert no_joint_target(frames.exclude("joint_command"))["target_joint_pos"].shape == (4, 2, 4)
     with pytest.raises(KeyError, match=r"window frames lack 'action' \(have \["):
         KeyframeWindow(2, 2, observation_keys=("joint_pos",))(frames.exclude("action"))
-    with pytest.raises(RuntimeError, match="in an env, build history with CatFrames"):
+    catframes = (
+        "^KeyframeWindow shapes replay-buffer samples; in an env, build history with CatFrames$"
+    )
+    with pytest.raises(RuntimeError, match=catframes):
         KeyframeWindow(2, 2)._call(frames[:, 0])
     assert repr(KeyframeWindow(1, 3)) == "KeyframeWindow(history=1, chunk=3)"
+    assert (KeyframeWindow().history, KeyframeWindow().chunk) == (2, 2)  # the paper's n and m
+    assert KeyframeWindow(0, 1).window == 3  # no history: accepted
+    measured = KeyframeWindow(2, 2, observation_keys=("joint_pos",), action_source="measured")
+    assert measured(
+        storage.get(KeyframeWindowSampler(2, 2, command_lag=None).windows(storage)[0]).exclude(
+            "action"
+        )
+    )["action"].shape == (4, 2, 16)  # no command needed
     assert (
         KeyframeWindow(1, 3).window == 8
         and KeyframeWindow(1, 3, action_source="measured").window == 5
