@@ -205,6 +205,9 @@ def test_posture_in_action_appends_the_joint_heads_angles_or_nan_without_it():
     out = with_head(batch.clone())
     torch.testing.assert_close(out["action"][:, 16:], out["predicted_joint_pos"][:, 0])
     torch.testing.assert_close(out["action"][:, :16], out["action_chunk"][:, 0])
+    grid = with_head(torch.stack([batch, batch]).clone())  # batch [2, 2]: the last axis grows
+    assert grid["action"].shape == (2, 2, 30)
+    torch.testing.assert_close(grid["action"][..., 16:], grid["predicted_joint_pos"][..., 0, :])
     without = KStarActor(
         KStarDiffuser(KStarConfig.cpu().dp_ee()).eval(), steps=2, posture_in_action=True
     )
