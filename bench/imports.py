@@ -41,14 +41,14 @@ REPORT = f"\nimport sys; print(sorted(m for m in {HEAVY!r} if m in sys.modules))
 
 def timed_run(code: str, checkout: Path | None) -> tuple[float, dict[str, float], str]:
     """(wall seconds, {top-level package: self seconds}, which of `HEAVY` it imported) of one
-    fresh interpreter."""
+    fresh interpreter importing ``checkout``'s library (None: this one's)."""
     env = dict(os.environ)
-    if checkout is not None:
-        env["PYTHONPATH"] = str(checkout)
+    root = checkout or Path(__file__).resolve().parents[1]
+    env["PYTHONPATH"] = str(root)  # and the interpreter starts there: `-c` puts its cwd first
     start = time.perf_counter()
     done = subprocess.run(
         [sys.executable, "-X", "importtime", "-c", code + REPORT],
-        capture_output=True, text=True, env=env, check=True,
+        capture_output=True, text=True, env=env, check=True, cwd=root,
     )  # fmt: skip
     wall = time.perf_counter() - start
     packages: dict[str, float] = collections.defaultdict(float)
