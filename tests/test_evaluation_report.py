@@ -9,6 +9,7 @@ from kstar_rl.evaluation.report import (
     EVAL_SEED_OFFSET,
     EpisodeResult,
     EvaluationReport,
+    mean_gap_interval,
     wilson_interval,
 )
 
@@ -93,8 +94,6 @@ def test_evaluation_seeds_start_far_from_the_demonstrations():
 def test_the_gap_interval_is_reproducible_with_its_default_seed():
     """The published intervals come from the default seed and draw count: the same call gives
     the same numbers (pinned here), and another seed other ones."""
-    from kstar_rl.evaluation import mean_gap_interval
-
     first = [[[i < 60 for i in range(100)], [i < 70 for i in range(100)]]]
     second = [[[i < 50 for i in range(100)], [i < 45 for i in range(100)]]]
     gap, low, high = mean_gap_interval(first, second)

@@ -12,23 +12,23 @@ from kstar_rl.evaluation.local import _EpisodeLedger, _worker_env_fns
 from kstar_rl.modules import KStarConfig
 
 
-def steps(seeds, done, success, error) -> TensorDict:
+def steps(seeds, done, success, error, traj=None, ik=None, collision=None, stage=None):
+    """One collector batch of finished-or-not env steps (trajectory ids 0, 1, ... unless
+    given; no IK failure, self-collision or stage unless given)."""
     n = len(seeds)
     column = lambda values: torch.tensor(values).reshape(n, 1)  # noqa: E731
-    return TensorDict(
-        {
-            ("collector", "traj_ids"): torch.arange(n),
-            "next": {
-                "episode_seed": torch.tensor(seeds),
-                "done": column(done),
-                "success": column(success),
-                "episode_error": column(error),
-                "ik_failure": torch.zeros(n, 2, dtype=torch.bool),
-                "self_collision": column([False] * n),
-            },
-        },
-        batch_size=[n],
-    )
+    nxt = {
+        "episode_seed": torch.tensor(seeds),
+        "done": column(done),
+        "success": column(success),
+        "episode_error": column(error),
+        "ik_failure": torch.tensor(ik) if ik is not None else torch.zeros(n, 2, dtype=torch.bool),
+        "self_collision": column(collision if collision is not None else [False] * n),
+    }
+    if stage is not None:
+        nxt["task_stage"] = column(stage)
+    traj_ids = torch.tensor(traj) if traj is not None else torch.arange(n)
+    return TensorDict({("collector", "traj_ids"): traj_ids, "next": nxt}, batch_size=[n])
 
 
 def test_an_errored_episode_counts_as_an_error_and_a_failure():
@@ -62,22 +62,7 @@ def test_an_episodes_steps_flags_and_stage_accumulate_over_batches_per_trajector
 
     def batch(traj, seeds, done, ik, collision, stage):
         n = len(traj)
-        column = lambda values: torch.tensor(values).reshape(n, 1)  # noqa: E731
-        return TensorDict(
-            {
-                ("collector", "traj_ids"): torch.tensor(traj),
-                "next": {
-                    "episode_seed": torch.tensor(seeds),
-                    "done": column(done),
-                    "success": column([True] * n),
-                    "episode_error": column([False] * n),
-                    "ik_failure": torch.tensor(ik),
-                    "self_collision": column(collision),
-                    "task_stage": column(stage),
-                },
-            },
-            batch_size=[n],
-        )
+        return steps(seeds, done, [True] * n, [False] * n, traj, ik, collision, stage)
 
     ledger = _EpisodeLedger({5, 6})
     ledger.add(

@@ -10,6 +10,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from kstar_rl.evaluation import policy_env
 from kstar_rl.modules import KStarActor, KStarConfig, KStarDiffuser
+from kstar_rl.modules.example_batch import policy_batch
 
 
 def make_policy_env():
@@ -121,8 +122,6 @@ def test_temporal_ensembling_averages_every_plan_made_for_this_keyframe():
 
 
 def test_small_cpu_batches_sample_on_one_thread_and_the_setting_is_restored():
-    from kstar_rl.modules.example_batch import policy_batch
-
     model = KStarDiffuser(KStarConfig.cpu()).eval()
     seen = []
     model.denoiser.out.register_forward_hook(lambda *_: seen.append(torch.get_num_threads()))
@@ -146,8 +145,6 @@ def test_rows_sample_alone_what_they_sample_together_and_plans_restart_per_row()
     what one env would), RANDOM sampling is fresh, any batch shape maps to actions of that
     shape, and with ``n_execute=2`` only the rows that start an episode or finished their plan
     sample again."""
-    from kstar_rl.modules.example_batch import policy_batch
-
     torch.manual_seed(0)
     model = KStarDiffuser(KStarConfig.cpu(chunk=3)).eval()
     batch = policy_batch(batch=3, chunk=3).select("observation")
@@ -196,8 +193,6 @@ def test_rows_sample_alone_what_they_sample_together_and_plans_restart_per_row()
 
 
 def test_posture_in_action_appends_the_joint_heads_angles_or_nan_without_it():
-    from kstar_rl.modules.example_batch import policy_batch
-
     batch = policy_batch(batch=2).select("observation")
     with_head = KStarActor(KStarDiffuser(KStarConfig.cpu()).eval(), steps=2, posture_in_action=True)
     assert with_head.action_dim == 16 + 14
@@ -222,8 +217,6 @@ def test_posture_in_action_appends_the_joint_heads_angles_or_nan_without_it():
 def test_ensembling_rows_together_is_ensembling_each_alone():
     """Temporal ensembling is per row: a batch of two envs executes what each would alone,
     also when one row starts a new episode in the middle."""
-    from kstar_rl.modules.example_batch import policy_batch
-
     torch.manual_seed(0)
     model = KStarDiffuser(KStarConfig.cpu(chunk=3)).eval()
     together = KStarActor(model, steps=2, ensemble=0.3)
@@ -244,8 +237,6 @@ def test_ensembling_rows_together_is_ensembling_each_alone():
 
 
 def test_the_actors_settings_reach_the_sampler_and_bad_ones_are_refused():
-    from kstar_rl.modules.example_batch import policy_batch
-
     model = KStarDiffuser(KStarConfig.cpu(chunk=3)).eval()
     calls = []
     model.sample = lambda observation, steps, sampler, generators, **extra: (

@@ -4,7 +4,7 @@ import pytest
 import torch
 from diffusers.utils.torch_utils import randn_tensor
 
-from kstar_rl.modules.diffusion import ChunkDiffusion, DDIMUpdate
+from kstar_rl.modules.diffusion import ChunkDiffusion, DDIMUpdate, ddim_chain
 from kstar_rl.modules.kstar import keyframes_from_inputs
 
 
@@ -40,8 +40,6 @@ def test_ddim_update_refuses_what_it_does_not_cover():
 def test_without_clipping_the_update_leaves_predictions_and_the_chain_clamps_its_end():
     """A scheduler that does not clip gives an update with no clip; the chain still ends
     clamped to [-1, 1], the action range (what the clipped predictions give anyway)."""
-    from kstar_rl.modules.diffusion import ddim_chain
-
     scheduler = ChunkDiffusion(100, prediction_type="sample").sampler("ddim", 4)
     scheduler.register_to_config(clip_sample=False)
     update = DDIMUpdate(scheduler)
@@ -164,8 +162,6 @@ def test_each_rows_noise_comes_from_its_own_generator():
 
 
 def test_the_chain_on_the_table_is_the_update_step_by_step():
-    from kstar_rl.modules.diffusion import ddim_chain
-
     for prediction_type in ("epsilon", "sample"):
         diffusion = ChunkDiffusion(100, prediction_type=prediction_type)
         update = diffusion.ddim_update(10)
