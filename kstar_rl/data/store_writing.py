@@ -215,10 +215,9 @@ class StoreWriting:
             raise StoreError(f"cannot write across the end of the store ({len(self)} rows)")
         arrays = _as_arrays(data)
         arrays.pop(EPISODE, None)  # computed, not written
-        if _common_length(arrays) != len(rows):
-            raise StoreError(
-                f"data holds {_common_length(arrays)} rows, the cursor names {len(rows)}"
-            )
+        length = _common_length(arrays)
+        if length != len(rows):
+            raise StoreError(f"data holds {length} rows, the cursor names {len(rows)}")
         self._check_episode(arrays)
         arrays = {path: self._as_stored(path, value) for path, value in arrays.items()}
         for path, value in arrays.items():
