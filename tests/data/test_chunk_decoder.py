@@ -48,8 +48,10 @@ def test_decoded_rows_equal_zarr_for_frames_and_time_blocks(root, sharded):
         np.testing.assert_array_equal(decoder.chunk(last), array[last * decoder.step :])
         reader = ChunkedReader(1 << 20)
         rows = np.array([0, 3, 4, 17, 22])
-        np.testing.assert_array_equal(reader.read("a", array, rows), array.oindex[rows])
-        np.testing.assert_array_equal(reader.decode("a", array, 2, 21), array[2:21])
+        read, decoded = reader.read("a", array, rows), reader.decode("a", array, 2, 21)
+        np.testing.assert_array_equal(read, array.oindex[rows])
+        np.testing.assert_array_equal(decoded, array[2:21])
+        assert read.dtype == decoded.dtype == array.dtype  # uint8 frames stay uint8
         np.testing.assert_array_equal(reader.decode("a", array, 5, 5), array[5:5])
     with pytest.raises(IndexError, match="chunk 23 is outside an array of 23 rows"):
         SyncChunkDecoder.of(frames).chunk(23)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -154,7 +155,8 @@ def test_a_corrupted_chunk_met_by_the_statistics_pass_is_named(store):
     chunk.write_bytes(np.random.default_rng(2).bytes(chunk.stat().st_size))
     storage = ZarrStorage(store)
     storage._info.pop("statistics", None)  # as a store whose statistics were never written
-    with pytest.raises(StoreError, match=r"array 'data/joint_pos' rows 0\.\.30 could not be read"):
+    named = rf"^'{re.escape(store)}': array 'data/joint_pos' rows 0\.\.30 could not be read"
+    with pytest.raises(StoreError, match=named):
         storage.statistics(write=False)
 
 
@@ -188,10 +190,14 @@ def test_what_is_not_a_store_is_refused_as_such(store, tmp_path):
     for mode in ("r", "a"):  # never read as empty, never completed into an empty store
         with pytest.raises(StoreError, match=damaged):
             ZarrStorage(store, mode=mode)
-    del zarr.open_group(store, mode="a")["meta"]
-    with pytest.raises(StoreError, match=r"\['meta'\] missing"):
+    root = zarr.open_group(store, mode="a")
+    assert root["data/joint_pos"].shape[0] == sum(LENGTHS)  # the refusals wrote nothing
+    del root["data"]  # a group and a meta array gone: both named
+    with pytest.raises(StoreError, match=r"\['data', 'meta/episode_ends'\] missing"):
+        ZarrStorage(store)
+    del root["meta"]
+    with pytest.raises(StoreError, match=r"\['data', 'meta'\] missing"):
         ZarrStorage(store, mode="a")
-    assert zarr.open_group(store, mode="r")["data/joint_pos"].shape[0] == sum(LENGTHS)
     empty = str(tmp_path / "empty.zarr")
     zarr.open_group(empty, mode="w")  # a Zarr group, neither ours nor Diffusion Policy's
     with pytest.raises(StoreError, match="is not a demonstration store: it has neither"):

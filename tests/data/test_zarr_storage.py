@@ -6,6 +6,7 @@ import json
 import pickle
 import shutil
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -225,8 +226,75 @@ def test_in_place_overwrite_of_rows(store_path):
         np.testing.assert_allclose(
             reader.get(slice(2, 4))["joint_pos"].numpy(), row["joint_pos"].numpy()
         )
-    with pytest.raises(StoreError, match="contiguously"):
+    with pytest.raises(
+        StoreError,
+        match=r"continue the store at 10 contiguously \(one whole episode\), got \[20, 21\]",
+    ):
         storage.set([20, 21], row)
+    with pytest.raises(StoreError, match=r"got \[10, 12, 13, 14, 15\]\.\.\.$"):
+        storage.set(list(range(10, 21))[:1] + list(range(12, 20)), row)  # the first five named
+
+
+def test_an_in_place_write_of_scattered_and_repeated_rows_lands_row_for_row(store_path):
+    """Rows written in place by runs of consecutive rows: every run lands where it belongs,
+    and a row given twice keeps its last value (NumPy's rule)."""
+    rng = np.random.default_rng(12)
+    storage = _write(store_path, [synthetic_episode(rng, 12)])
+    expected = storage.get(slice(None))["joint_pos"].numpy().copy()
+    rows = np.array([9, 1, 2, 5, 7, 8, 2])
+    values = storage.get(rows).exclude("episode")
+    values["joint_pos"] = torch.arange(7, dtype=torch.float32)[:, None].expand(7, 4).clone()
+    storage.set(rows, values)
+    for row, value in zip(rows, range(7), strict=True):
+        expected[row] = value  # the second write of row 2 wins
+    for reader in (storage, ZarrStorage(store_path)):
+        np.testing.assert_array_equal(reader.get(slice(None))["joint_pos"].numpy(), expected)
+
+
+def test_read_rows_and_the_end_mask_keep_their_dtypes(store_path):
+    """Depth is stored as float16 and read back in the float32 it was appended in, by every
+    read path; the end mask is boolean (``SliceSampler(ends=...)`` needs it so)."""
+    rng = np.random.default_rng(13)
+    storage = ZarrStorage(store_path, mode="w", attributes=ATTRIBUTES)
+    depths = []
+    for length in (6, 4):
+        frames = synthetic_episode(rng, length)
+        frames["depth"] = {"front": rng.random((length, 8, 8)).astype(np.float32)}
+        depths.append(frames["depth"]["front"])
+        storage.append_episode(frames, keyframes=[length - 1])
+    stored = np.concatenate(depths).astype(np.float16).astype(np.float32)
+    for reader in (storage, ZarrStorage(store_path), ZarrStorage(store_path, cache=True)):
+        whole = reader.read_rows(("depth", "front"), 0, 10)
+        assert whole.dtype == np.float32
+        np.testing.assert_array_equal(whole, stored)
+        np.testing.assert_array_equal(reader.get(slice(None))["depth", "front"].numpy(), stored)
+        mask = reader.episode_end_mask()
+        assert mask.dtype == torch.bool and mask.nonzero().flatten().tolist() == [5, 9]
+
+
+def test_stored_statistics_are_read_back_and_cover_appended_episodes(store_path):
+    """Written statistics are reused while they cover the store (no data read), recomputed
+    once an episode is appended; an empty store has none, a one-frame store has them."""
+    rng = np.random.default_rng(14)
+    storage = _write(store_path, [synthetic_episode(rng, 10)])
+    written = storage.statistics()
+    with mock.patch("kstar_rl.data.zarr_storage.array_statistics", side_effect=AssertionError):
+        reused = ZarrStorage(store_path).statistics()  # from the attributes alone
+    for key in written:
+        for name in written[key]:
+            assert torch.equal(reused[key][name], written[key][name]), (key, name)
+    frames = synthetic_episode(rng, 5)
+    frames["joint_pos"][:] = 50.0
+    storage.append_episode(frames, keyframes=[4], seed=1)
+    for reader in (storage, ZarrStorage(store_path)):
+        assert torch.equal(reader.statistics()["joint_pos"]["max"], torch.full((4,), 50.0))
+    empty = ZarrStorage(str(Path(store_path).with_name("empty.zarr")), mode="w",
+                        attributes=ATTRIBUTES)  # fmt: skip
+    with pytest.raises(StoreError, match=r"empty\.zarr' is empty: no statistics"):
+        empty.statistics()
+    empty.append_episode(synthetic_episode(rng, 1), keyframes=[0])
+    one = empty.statistics()["joint_pos"]
+    assert torch.equal(one["min"], one["max"])
 
 
 def test_a_lazy_reader_holding_decoded_chunks_reads_an_in_place_write(store_path):
@@ -353,7 +421,11 @@ def test_reads_a_diffusion_policy_zarr2_store(tmp_path):
     assert set(storage.statistics()) == {"action"}
     with pytest.raises(StoreError, match="foreign"):
         ZarrStorage(path, mode="a")
-    with pytest.raises(StoreError, match="stores no keyframes"):
+    with pytest.raises(
+        StoreError,
+        match="stores no keyframes \\(a foreign store\\): compute them with "
+        "kstar_rl.data.discover_keyframes",
+    ):
         storage.keyframes()
 
 
@@ -376,11 +448,57 @@ def test_fsspec_url_state_dict_and_pickle(store_path):
     )
 
 
+def test_a_pickled_store_carries_no_data_and_contains_every_valid_row(store_path):
+    """What a worker receives names the store; nothing decoded or cached travels with it."""
+    rng = np.random.default_rng(3)
+    _write(store_path, [synthetic_episode(rng, n) for n in (30, 40)])
+    for cache in (True, False):
+        storage = ZarrStorage(store_path, cache=cache)
+        before = len(pickle.dumps(storage))
+        storage.get(slice(0, 70))  # fills the in-memory copy, or the lazy reader's chunks
+        assert len(pickle.dumps(storage)) == before
+    assert storage.contains(-70) and not storage.contains(-71) and not storage.contains(70)
+    rows = storage.contains(torch.tensor([-71, -70, 0, 69, 70]))
+    assert rows.tolist() == [False, True, True, True, False]
+
+
+def test_dumps_makes_its_folder_and_rewrites_a_dump(store_path, tmp_path):
+    """A buffer dump into a new nested folder, then again into the same one (a checkpoint
+    written every N steps)."""
+    rng = np.random.default_rng(4)
+    storage = _write(store_path, [synthetic_episode(rng, 8)])
+    folder = tmp_path / "run" / "checkpoint" / "storage"
+    storage.dumps(folder)
+    storage.append_episode(synthetic_episode(rng, 6), keyframes=[5], seed=1)
+    storage.dumps(folder)
+    saved = json.loads((folder / "zarr_storage.json").read_text())
+    assert saved == {"store": store_path, "episodes": 2, "frames": 14}
+
+
+def test_a_state_dict_names_its_store_however_the_path_was_written(tmp_path, monkeypatch):
+    """The same store by a relative and an absolute path is the same store; a state without
+    a store, or of another URL, is refused by name."""
+    rng = np.random.default_rng(15)
+    monkeypatch.chdir(tmp_path)
+    _write("demos.zarr", [synthetic_episode(rng, 8)])
+    state = ZarrStorage("demos.zarr").state_dict()
+    ZarrStorage(str(tmp_path / "demos.zarr")).load_state_dict(state)
+    with pytest.raises(StoreError, match="state_dict is for store None, not 'demos.zarr'"):
+        ZarrStorage("demos.zarr").load_state_dict({"episodes": 1, "frames": 8})
+    url = "memory://kstar-test/located.zarr"
+    ZarrStorage(url, mode="w", attributes=ATTRIBUTES).append_episode(
+        synthetic_episode(rng, 4), keyframes=[3]
+    )
+    ZarrStorage(url).load_state_dict(ZarrStorage(url).state_dict())
+    with pytest.raises(StoreError, match="is for store 'memory://kstar-test/other.zarr'"):
+        ZarrStorage(url).load_state_dict({"store": "memory://kstar-test/other.zarr"})
+
+
 def test_keyframes_are_recomputable_and_rewrites_survive_interruption(store_path):
     from kstar_rl.data import KeyframeRule, discover_keyframes
 
     rng = np.random.default_rng(10)
-    episodes = [synthetic_episode(rng, 40) for _ in range(2)]
+    episodes = [synthetic_episode(rng, 40) for _ in range(3)]
     for frames in episodes:  # slow joints so that the rule finds stops
         frames["joint_vel"] *= 0.05
     storage = _write(store_path, episodes)
@@ -391,9 +509,18 @@ def test_keyframes_are_recomputable_and_rewrites_survive_interruption(store_path
     ]
     storage.rewrite_keyframes(rule)
     reopened = ZarrStorage(store_path)
-    assert reopened.keyframe_rule == rule
-    for k in range(2):
-        np.testing.assert_array_equal(reopened.keyframes(k), expected[k] + 40 * k)
+    for store in (storage, reopened):  # the writer itself and a reader opened after
+        assert store.keyframe_rule == rule
+        for k in range(3):
+            np.testing.assert_array_equal(store.keyframes(k), expected[k] + 40 * k)
+            assert store.keyframes(k).dtype == np.int64
+    # a rewrite killed between its two writes leaves the marker: the store refuses to open
+    with mock.patch.object(zarr.Array, "resize", side_effect=KeyboardInterrupt):
+        with pytest.raises(KeyboardInterrupt):
+            ZarrStorage(store_path, mode="a").rewrite_keyframes(rule)
+    with pytest.raises(StoreError, match="keyframe rewrite was interrupted"):
+        ZarrStorage(store_path)
+    ZarrStorage(store_path, mode="a")  # redoes it
     # an interrupted rewrite: the marker is left in the attributes
     root = zarr.open_group(store_path, mode="a")
     info = dict(root.attrs[layout.ATTRIBUTES_KEY])
@@ -404,6 +531,16 @@ def test_keyframes_are_recomputable_and_rewrites_survive_interruption(store_path
     ZarrStorage(store_path, mode="a")  # redoes it
     repaired = ZarrStorage(store_path)
     np.testing.assert_array_equal(repaired.keyframes(1), expected[1] + 40)
+
+
+def test_keyframes_cannot_be_discovered_without_the_dense_data_the_rule_reads(store_path):
+    rng = np.random.default_rng(11)
+    frames = synthetic_episode(rng, 12)
+    del frames["joint_vel"]
+    storage = ZarrStorage(store_path, mode="w", attributes=ATTRIBUTES)
+    storage.append_episode(frames, keyframes=[11])
+    with pytest.raises(StoreError, match=r"demos\.zarr' lacks \['joint_vel'\] to discover"):
+        storage.rewrite_keyframes()
 
 
 def test_a_replay_buffer_dump_loads_into_its_own_store_and_refuses_another(tmp_path):
@@ -433,6 +570,10 @@ def test_a_replay_buffer_dump_loads_into_its_own_store_and_refuses_another(tmp_p
     (shrunk / "storage" / "zarr_storage.json").write_text(json.dumps(saved))
     with pytest.raises(StoreError, match="the checkpoint saw 2 episodes"):
         keyframe_replay_buffer(stores["b"], observation_keys=keys).loads(shrunk)
+    (tmp_path / "not_a_dump" / "storage").mkdir(parents=True)
+    with pytest.raises(StoreError, match=r"zarr_storage\.json is missing: .*not_a_dump.storage"
+                       " is not a dump of a ZarrStorage buffer"):  # fmt: skip
+        keyframe_replay_buffer(stores["a"], observation_keys=keys).loads(tmp_path / "not_a_dump")
 
 
 def test_the_default_slice_sampler_samples_within_episodes(tmp_path):
