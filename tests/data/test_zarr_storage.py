@@ -423,8 +423,8 @@ def test_reads_a_diffusion_policy_zarr2_store(tmp_path):
         ZarrStorage(path, mode="a")
     with pytest.raises(
         StoreError,
-        match="stores no keyframes \\(a foreign store\\): compute them with "
-        "kstar_rl.data.discover_keyframes",
+        match=r"stores no keyframes \(a foreign store\): compute them with "
+        r"kstar_rl\.data\.discover_keyframes",
     ):
         storage.keyframes()
 
@@ -483,14 +483,14 @@ def test_a_state_dict_names_its_store_however_the_path_was_written(tmp_path, mon
     _write("demos.zarr", [synthetic_episode(rng, 8)])
     state = ZarrStorage("demos.zarr").state_dict()
     ZarrStorage(str(tmp_path / "demos.zarr")).load_state_dict(state)
-    with pytest.raises(StoreError, match="state_dict is for store None, not 'demos.zarr'"):
+    with pytest.raises(StoreError, match=r"state_dict is for store None, not 'demos\.zarr'"):
         ZarrStorage("demos.zarr").load_state_dict({"episodes": 1, "frames": 8})
     url = "memory://kstar-test/located.zarr"
     ZarrStorage(url, mode="w", attributes=ATTRIBUTES).append_episode(
         synthetic_episode(rng, 4), keyframes=[3]
     )
     ZarrStorage(url).load_state_dict(ZarrStorage(url).state_dict())
-    with pytest.raises(StoreError, match="is for store 'memory://kstar-test/other.zarr'"):
+    with pytest.raises(StoreError, match=r"is for store 'memory://kstar-test/other\.zarr'"):
         ZarrStorage(url).load_state_dict({"store": "memory://kstar-test/other.zarr"})
 
 
