@@ -220,10 +220,9 @@ class StoreWriting:
             raise StoreError(f"data holds {length} rows, the cursor names {len(rows)}")
         self._check_episode(arrays)
         arrays = {path: self._as_stored(path, value) for path, value in arrays.items()}
+        self._drop_statistics()  # first: a write killed halfway leaves none to be reused
         for path, value in arrays.items():
             _write_rows(self._arrays[path], rows, value)
-        if self._info.get("statistics"):  # they cover the rows as they were
-            self._set_info(statistics=None)
         self._reader.clear()
         if self._cached is not None:
             given = {p: self._as_given(p, v) for p, v in arrays.items()}
@@ -233,6 +232,7 @@ class StoreWriting:
     def _empty(self) -> None:
         """Delete every episode (``ReplayBuffer.empty()``); only in a writable mode."""
         self._require_writable()
+        self._drop_statistics()  # an emptied store refilled to the same length is new data
         self._ends = np.zeros(0, dtype=np.int64)
         self._seeds = np.zeros(0, dtype=np.int64)
         self._keyframes = np.zeros(0, dtype=np.int64)
@@ -241,6 +241,11 @@ class StoreWriting:
         self._drop_uncommitted()
         self._cached = self._read_all() if self.cache else None
         self._bump_mutation_revision()
+
+    def _drop_statistics(self) -> None:
+        """Forget the stored statistics: they cover the rows as they were."""
+        if self._info.get("statistics"):
+            self._set_info(statistics=None)
 
     def _as_stored(self, path: str, values: np.ndarray) -> np.ndarray:
         return np.asarray(values).astype(self._arrays[path].dtype, copy=False)

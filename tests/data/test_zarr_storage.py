@@ -17,7 +17,14 @@ from hypothesis import strategies as st
 from synthetic_data import ATTRIBUTES, evenly_spaced_keyframes, synthetic_episode
 from torchrl.data import ReplayBuffer, SliceSampler, TensorDictReplayBuffer
 
-from kstar_rl.data import EpisodeWriter, StoreError, ZarrStorage, already_batched, layout
+from kstar_rl.data import (
+    EpisodeWriter,
+    StoreError,
+    ZarrStorage,
+    already_batched,
+    layout,
+    store_writing,
+)
 
 DTYPES = [np.float32, np.float64, np.int64, np.int32, np.uint8, np.bool_]
 
@@ -324,6 +331,77 @@ def test_statistics_follow_an_in_place_write(store_path):
         assert torch.equal(after["max"], torch.full_like(before, 100.0))
     written = zarr.open_group(store_path, mode="r").attrs[layout.ATTRIBUTES_KEY]["statistics"]
     assert written["keys"]["joint_pos"]["max"] == [100.0] * 4  # written back, recomputed
+
+
+def test_statistics_never_outlive_the_rows_they_cover(store_path):
+    """Emptied and refilled to the same length, or killed inside an in-place write after its
+    rows landed: the stored statistics are gone, never reused for the new rows."""
+    rng = np.random.default_rng(16)
+    storage = _write(store_path, [synthetic_episode(rng, 10)])
+    storage.statistics()
+    TensorDictReplayBuffer(storage=storage, collate_fn=already_batched).empty()
+    assert len(storage) == 0 and ZarrStorage(store_path).n_episodes == 0
+    refill = synthetic_episode(rng, 10)
+    refill["joint_pos"][:] = 77.0
+    storage.append_episode(refill, keyframes=[9])
+    for reader in (storage, ZarrStorage(store_path)):
+        assert torch.equal(reader.statistics()["joint_pos"]["max"], torch.full((4,), 77.0))
+    rows = storage.get(slice(2, 4)).exclude("episode")
+    rows["joint_pos"][:] = 100.0
+    real = store_writing._write_rows
+
+    def lands_then_dies(array, *args):
+        real(array, *args)
+        if array.path == "data/joint_pos":
+            raise KeyboardInterrupt
+
+    with mock.patch.object(store_writing, "_write_rows", lands_then_dies):
+        with pytest.raises(KeyboardInterrupt):
+            storage.set(slice(2, 4), rows)
+    reopened = ZarrStorage(store_path)
+    assert reopened.get(2)["joint_pos"].max() == 100.0  # its rows landed
+    assert torch.equal(reopened.statistics()["joint_pos"]["max"], torch.full((4,), 100.0))
+
+
+def test_empty_deletes_every_episode_of_a_writable_store_only(store_path):
+    """``ReplayBuffer.empty()``: every episode, keyframe and seed gone, on disk and in the
+    in-memory copy; the store takes new episodes after; a read-only store refuses."""
+    rng = np.random.default_rng(17)
+    _write(store_path, [synthetic_episode(rng, n) for n in (6, 4)])
+    with pytest.raises(StoreError, match=r"demos\.zarr' is open read-only"):
+        TensorDictReplayBuffer(storage=ZarrStorage(store_path), collate_fn=already_batched).empty()
+    for cache in (True, False):
+        storage = ZarrStorage(store_path, mode="a", cache=cache)
+        TensorDictReplayBuffer(storage=storage, collate_fn=already_batched).empty()
+        for reader in (storage, ZarrStorage(store_path)):
+            assert (len(reader), reader.n_episodes, len(reader.keyframes())) == (0, 0, 0)
+            assert reader.episode_seeds.tolist() == []
+        assert storage.append_episode(synthetic_episode(rng, 3), keyframes=[2], seed=5) == 0
+        assert storage[:]["joint_pos"].shape == (3, 4)  # the in-memory copy follows
+        again = ZarrStorage(store_path)
+        assert (len(again), again.episode_seeds.tolist(), again.keyframes().tolist()) == (
+            3, [5], [2],
+        )  # fmt: skip
+
+
+def test_frame_shapes_and_dtypes_are_as_appended(store_path):
+    rng = np.random.default_rng(18)
+    frames = synthetic_episode(rng, 5)
+    frames["depth"] = {"front": rng.random((5, 8, 8)).astype(np.float32)}
+    storage = ZarrStorage(store_path, mode="w", attributes=ATTRIBUTES)
+    storage.append_episode(frames, keyframes=[4])
+    reader = ZarrStorage(store_path)
+    assert reader.frame_shape(("rgb", "front")) == (8, 8, 3)
+    assert reader.frame_shape("tcp_pose") == (2, 7) and reader.frame_shape("time") == ()
+    assert reader.frame_dtype(("depth", "front")) == np.float32  # stored as float16
+    assert reader.frame_dtype("joint_vel_sign") == np.bool_
+    assert reader.frame_dtype(("rgb", "front")) == np.uint8
+    for lookup in (reader.frame_shape, reader.frame_dtype):
+        with pytest.raises(KeyError, match=r"demos\.zarr' has no key \('rgb', 'side'\)"):
+            lookup(("rgb", "side"))
+    assert repr(reader) == (
+        f"ZarrStorage({store_path!r}, mode='r', episodes=1, frames=5, cache=False)"
+    )
 
 
 def test_uncommitted_rows_are_ignored_and_dropped(store_path):
