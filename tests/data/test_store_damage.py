@@ -205,4 +205,11 @@ def test_what_is_not_a_store_is_refused_as_such(store, tmp_path):
     with pytest.raises(StoreError, match="no demonstration store at"):
         ZarrStorage(str(tmp_path / "absent.zarr"))
     marked = ZarrStorage(empty, mode="a", attributes=ATTRIBUTES)  # writable: marked as ours
-    assert marked.n_episodes == 0 and ZarrStorage(empty).n_episodes == 0
+    assert marked.n_episodes == 0
+    half_made = str(tmp_path / "half_made.zarr")  # creation cut before its groups were made
+    zarr.open_group(half_made, mode="w").attrs.update(zarr.open_group(empty).attrs.asdict())
+    for cache in (True, False):  # read as a store with no episode, of the right dtypes
+        view = ZarrStorage(half_made, cache=cache)
+        assert (len(view), view.n_episodes, view.keys) == (0, 0, [])
+        assert view.keyframes().dtype == view.episode_seeds.dtype == np.int64
+        assert view.keyframes().size == view.episode_seeds.size == 0

@@ -718,8 +718,9 @@ def test_lazy_and_in_memory_reads_agree_on_every_index_kind(store_path):
             IndexError, match=r"a boolean index must have shape \(12,\), got \(3,\)"
         ):
             storage.get(np.array([True, False, True]))
-        with pytest.raises(IndexError, match="storage index must be integers, got dtype float"):
-            storage.get(np.array([1.0]))
+        for floats in (np.array([1.0]), torch.tensor([1.0]), torch.tensor([[1.0, 2.0]])):
+            with pytest.raises(IndexError, match="storage index must be integers, got dtype float"):
+                storage.get(floats)
         assert storage.contains(11) and storage.contains(-12) and not storage.contains(12)
         assert storage.contains(torch.tensor([0, 12, -13])).tolist() == [True, False, False]
         np.testing.assert_array_equal(storage.read_rows("joint_pos", 3, 9), joints[3:9])
@@ -730,6 +731,27 @@ def test_lazy_and_in_memory_reads_agree_on_every_index_kind(store_path):
             storage.read_rows("joint_pos", 6, 5)
         with pytest.raises(KeyError, match="has no key 'nope'"):
             storage.read_rows("nope", 0, 1)
+
+
+def test_windows_read_with_an_image_column_agree_in_memory_and_lazily(store_path):
+    """With ``image_column`` a ``[B, W]`` index reads every low-dim frame and, at each column,
+    the image of the row's anchor frame: the same in both read modes."""
+    rng = np.random.default_rng(19)
+    _write(store_path, [synthetic_episode(rng, 7), synthetic_episode(rng, 5)])
+    index = torch.tensor([[0, 1, 2], [8, 9, 10]])
+    full = ZarrStorage(store_path).get(index)
+    for cache in (True, False):
+        storage = ZarrStorage(store_path, cache=cache)
+        storage.image_column = 1
+        windows = storage.get(index)
+        assert windows.batch_size == torch.Size([2, 3])
+        assert torch.equal(windows["joint_pos"], full["joint_pos"])
+        assert torch.equal(windows["episode"], torch.tensor([[0, 0, 0], [1, 1, 1]]))
+        anchors = full["rgb", "front"][:, 1:2].expand(2, 3, 8, 8, 3)
+        assert torch.equal(windows["rgb", "front"], anchors)
+        storage.image_column = 3
+        with pytest.raises(IndexError, match="image_column 3 is outside windows of 3 frames"):
+            storage.get(index)
 
 
 def test_every_refused_write_names_what_it_refused_and_lands_nothing(store_path, tmp_path):
