@@ -147,3 +147,28 @@ def test_the_librarys_chain_and_any_other_decode_alike(root):
         decoder = SyncChunkDecoder.of(array)
         decoded = np.concatenate([decoder.chunk(c) for c in range(5)])
         np.testing.assert_array_equal(decoded, data)
+
+
+def test_time_blocks_over_absent_shards_are_the_fill_value_in_the_arrays_dtype(root):
+    """A block read spanning shards, one never written (no file): that shard's rows are the
+    fill value, of the array's dtype, and the written ones are read as Zarr reads them."""
+    array = root.create_array(
+        "x", shape=(12, 3), chunks=(2, 3), shards=(4, 3), dtype=np.uint8, fill_value=7
+    )
+    array[:4] = 1
+    array[8:] = np.arange(12, dtype=np.uint8).reshape(4, 3)  # rows 4-7: shard 1 has no file
+    decoder = SyncChunkDecoder.of(array)
+    assert type(decoder).__name__ == "ShardedChunkDecoder"
+    blocks = decoder.chunks(1, 5)  # chunks 1-5: shard 0's second, shard 1's two, shard 2's
+    assert [b.dtype for b in blocks] == [np.dtype(np.uint8)] * 5
+    np.testing.assert_array_equal(np.concatenate(blocks), array[2:12])
+    decoded = ChunkedReader(1 << 20).decode("x", array, 3, 11)
+    assert decoded.dtype == np.uint8
+    np.testing.assert_array_equal(decoded, array[3:11])
+
+
+def test_a_shard_split_across_a_frame_is_left_to_zarr(root):
+    split = root.create_array(
+        "split", shape=(8, 6), chunks=(2, 3), shards=(4, 6), dtype=np.float32
+    )  # inner chunks split each frame: the decoder reads whole frames only
+    assert SyncChunkDecoder.of(split) is None

@@ -274,7 +274,9 @@ def test_read_rows_and_the_end_mask_keep_their_dtypes(store_path):
         whole = reader.read_rows(("depth", "front"), 0, 10)
         assert whole.dtype == np.float32
         np.testing.assert_array_equal(whole, stored)
-        np.testing.assert_array_equal(reader.get(slice(None))["depth", "front"].numpy(), stored)
+        got = reader.get(slice(None))["depth", "front"]
+        assert got.dtype == torch.float32
+        np.testing.assert_array_equal(got.numpy(), stored)
         mask = reader.episode_end_mask()
         assert mask.dtype == torch.bool and mask.nonzero().flatten().tolist() == [5, 9]
 
@@ -482,6 +484,7 @@ def test_reads_a_diffusion_policy_zarr2_store(tmp_path):
     rng = np.random.default_rng(8)
     action = rng.normal(size=(30, 2)).astype(np.float32)
     image = rng.integers(0, 255, (30, 16, 16, 3), dtype=np.uint8)
+    image[5] = 0  # equal to the fill value: Zarr writes no chunk for it, as DP's writers do
     data = root.require_group("data")
     data.create_array(
         "action",
@@ -496,6 +499,9 @@ def test_reads_a_diffusion_policy_zarr2_store(tmp_path):
     assert storage.foreign and storage.n_episodes == 2 and len(storage) == 30
     np.testing.assert_array_equal(storage.get(slice(None))["action"].numpy(), action)
     np.testing.assert_array_equal(storage.get([29])["img"].numpy(), image[[29]])
+    assert not (Path(path) / "data" / "img" / "5.0.0.0").exists()
+    assert storage.verify() == []  # an absent chunk of a foreign store is its fill value
+    assert storage.get([5])["img"].sum() == 0
     assert set(storage.statistics()) == {"action"}
     with pytest.raises(StoreError, match="foreign"):
         ZarrStorage(path, mode="a")
@@ -790,8 +796,10 @@ def test_every_refused_write_names_what_it_refused_and_lands_nothing(store_path,
         StoreError, match=r"continue the store at 10 contiguously .*got \[11, 12, 13\]"
     ):
         storage.set(slice(11, 14), frames)
-    with pytest.raises(StoreError, match=r"attributes \['keys', 'statistics'\] are managed"):
-        storage.set_attributes(keys={}, statistics={}, note="x")
+    with pytest.raises(
+        StoreError, match=r"attributes \['format_version', 'keys', 'statistics'\] are managed"
+    ):
+        storage.set_attributes(format_version=99, keys={}, statistics={}, note="x")
     with pytest.raises(StoreError, match=r"mode must be one of \('r', 'a', 'w'\), got 'x'"):
         ZarrStorage(store_path, mode="x")
     assert ZarrStorage(store_path).n_episodes == 1 and len(ZarrStorage(store_path)) == 10
