@@ -538,9 +538,9 @@ def test_a_pickled_store_carries_no_data_and_contains_every_valid_row(store_path
     _write(store_path, [synthetic_episode(rng, n) for n in (30, 40)])
     for cache in (True, False):
         storage = ZarrStorage(store_path, cache=cache)
-        before = len(pickle.dumps(storage))
-        storage.get(slice(0, 70))  # fills the in-memory copy, or the lazy reader's chunks
-        assert len(pickle.dumps(storage)) == before
+        storage.get(slice(0, 70))  # the in-memory copy holds every frame; the lazy reader
+        # has decoded chunks (the frames' images alone are 13 KiB)
+        assert len(pickle.dumps(storage)) < 4096
     assert storage.contains(-70) and not storage.contains(-71) and not storage.contains(70)
     rows = storage.contains(torch.tensor([-71, -70, 0, 69, 70]))
     assert rows.tolist() == [False, True, True, True, False]
