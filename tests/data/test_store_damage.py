@@ -158,6 +158,8 @@ def test_a_corrupted_chunk_met_by_the_statistics_pass_is_named(store):
     named = rf"^'{re.escape(store)}': array 'data/joint_pos' rows 0\.\.30 could not be read"
     with pytest.raises(StoreError, match=named):
         storage.statistics(write=False)
+    with pytest.raises(StoreError, match=rf"^'{re.escape(store)}': 'data/joint_pos' chunk 0 "):
+        storage.read_rows("joint_pos", 0, 5)  # the fingerprint's reads name it alike
 
 
 def _shorten_meta(path: str, name: str, keep: int) -> None:

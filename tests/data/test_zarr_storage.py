@@ -380,6 +380,8 @@ def test_empty_deletes_every_episode_of_a_writable_store_only(store_path):
             assert reader.episode_seeds.tolist() == []
         assert storage.append_episode(synthetic_episode(rng, 3), keyframes=[2], seed=5) == 0
         assert storage[:]["joint_pos"].shape == (3, 4)  # the in-memory copy follows
+        assert storage.keyframes(0).tolist() == [2] and storage.episode_seeds.tolist() == [5]
+        assert storage.episode_ends.dtype == storage.keyframes().dtype == np.int64
         again = ZarrStorage(store_path)
         assert (len(again), again.episode_seeds.tolist(), again.keyframes().tolist()) == (
             3, [5], [2],
@@ -502,6 +504,7 @@ def test_reads_a_diffusion_policy_zarr2_store(tmp_path):
     assert not (Path(path) / "data" / "img" / "5.0.0.0").exists()
     assert storage.verify() == []  # an absent chunk of a foreign store is its fill value
     assert storage.get([5])["img"].sum() == 0
+    assert storage.frame_dtype("action") == np.float32 and storage.frame_dtype("img") == np.uint8
     assert set(storage.statistics()) == {"action"}
     with pytest.raises(StoreError, match="foreign"):
         ZarrStorage(path, mode="a")
@@ -755,9 +758,17 @@ def test_windows_read_with_an_image_column_agree_in_memory_and_lazily(store_path
         assert torch.equal(windows["episode"], torch.tensor([[0, 0, 0], [1, 1, 1]]))
         anchors = full["rgb", "front"][:, 1:2].expand(2, 3, 8, 8, 3)
         assert torch.equal(windows["rgb", "front"], anchors)
-        storage.image_column = 3
-        with pytest.raises(IndexError, match="image_column 3 is outside windows of 3 frames"):
-            storage.get(index)
+        storage.image_column = -2  # counted from the window's end, as Python indexes
+        assert torch.equal(storage.get(index)["rgb", "front"], anchors)
+        storage.image_column = -3
+        first = full["rgb", "front"][:, :1].expand(2, 3, 8, 8, 3)
+        assert torch.equal(storage.get(index)["rgb", "front"], first)
+        for column in (3, -4):
+            storage.image_column = column
+            with pytest.raises(
+                IndexError, match=f"image_column {column} is outside windows of 3 frames"
+            ):
+                storage.get(index)
 
 
 def test_every_refused_write_names_what_it_refused_and_lands_nothing(store_path, tmp_path):
