@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import numcodecs.zarr3
 import numpy as np
 import pytest
 import zarr
+from zarr.codecs import BytesCodec, Crc32cCodec, ShardingCodec
 from zarr.storage import MemoryStore
 
 from kstar_rl.data.chunk_cache import ChunkedReader
@@ -153,15 +155,16 @@ def test_time_blocks_over_absent_shards_are_the_fill_value_in_the_arrays_dtype(r
     """A block read spanning shards, one never written (no file): that shard's rows are the
     fill value, of the array's dtype, and the written ones are read as Zarr reads them."""
     array = root.create_array(
-        "x", shape=(12, 3), chunks=(2, 3), shards=(4, 3), dtype=np.uint8, fill_value=7
+        "x", shape=(11, 3), chunks=(2, 3), shards=(4, 3), dtype=np.uint8, fill_value=7
     )
     array[:4] = 1
-    array[8:] = np.arange(12, dtype=np.uint8).reshape(4, 3)  # rows 4-7: shard 1 has no file
+    array[8:] = np.arange(9, dtype=np.uint8).reshape(3, 3)  # rows 4-7: shard 1 has no file
     decoder = SyncChunkDecoder.of(array)
     assert type(decoder).__name__ == "ShardedChunkDecoder"
     blocks = decoder.chunks(1, 5)  # chunks 1-5: shard 0's second, shard 1's two, shard 2's
     assert [b.dtype for b in blocks] == [np.dtype(np.uint8)] * 5
-    np.testing.assert_array_equal(np.concatenate(blocks), array[2:12])
+    assert [len(b) for b in blocks] == [2, 2, 2, 2, 1]  # the last chunk cut at row 11
+    np.testing.assert_array_equal(np.concatenate(blocks), array[2:11])
     decoded = ChunkedReader(1 << 20).decode("x", array, 3, 11)
     assert decoded.dtype == np.uint8
     np.testing.assert_array_equal(decoded, array[3:11])
@@ -172,3 +175,59 @@ def test_a_shard_split_across_a_frame_is_left_to_zarr(root):
         "split", shape=(8, 6), chunks=(2, 3), shards=(4, 6), dtype=np.float32
     )  # inner chunks split each frame: the decoder reads whole frames only
     assert SyncChunkDecoder.of(split) is None
+
+
+def test_a_shard_index_whose_entries_were_swapped_is_refused_not_read_swapped(root):
+    """The index's checksum is checked: offsets that point at the wrong chunk are damage."""
+    array = _array(root, "rgb", np.arange(4, dtype=np.uint8)[:, None, None, None] + 1, 1, 4)
+    path = root.store.root / "rgb" / array.metadata.encode_chunk_key((0, 0, 0, 0))
+    data = bytearray(path.read_bytes())
+    start = len(data) - (16 * 4 + 4)  # the index: 4 (offset, size) pairs, then its CRC-32C
+    data[start : start + 32] = data[start + 16 : start + 32] + data[start : start + 16]
+    path.write_bytes(bytes(data))
+    for read in (
+        lambda reader: reader.decode("rgb", array, 0, 4),
+        lambda reader: reader.read("rgb", array, np.array([0])),
+    ):
+        with pytest.raises(StoreError, match=r"(?i)stored and computed checksums? do not match"):
+            read(ChunkedReader(1 << 20, source="store.zarr"))
+
+
+def _library_sharding(**changed):
+    """The library's sharding of a camera array (kstar_rl/data/encoding.py), one part changed."""
+    inner = compressors("rgb", np.dtype(np.uint8), (6, 5, 3))
+    settings = dict(
+        chunk_shape=(1, 6, 5, 3),
+        codecs=[BytesCodec(), *inner],
+        index_codecs=[BytesCodec(endian="little"), Crc32cCodec()],
+        index_location="end",
+    )
+    return ShardingCodec(**{**settings, **changed})
+
+
+@pytest.mark.parametrize(
+    "changed",
+    [
+        {"index_location": "start"},
+        {"index_codecs": [BytesCodec()]},  # no checksum
+        {"index_codecs": [BytesCodec(endian="big"), Crc32cCodec()]},
+        {"codecs": [BytesCodec(), numcodecs.zarr3.Zlib()]},  # decodes asynchronously only
+    ],
+    ids=["index first", "index without checksum", "big-endian index", "async codec"],
+)
+def test_shards_the_decoder_does_not_read_are_left_to_zarr(root, changed):
+    data = np.arange(8 * 6 * 5 * 3, dtype=np.uint8).reshape(8, 6, 5, 3)
+    array = root.create_array(
+        "rgb", shape=data.shape, chunks=(4, 6, 5, 3), dtype=data.dtype,
+        serializer=_library_sharding(**changed), compressors=None,
+    )  # fmt: skip
+    array[:] = data
+    assert SyncChunkDecoder.of(array) is None
+    reader = ChunkedReader(1 << 20)
+    np.testing.assert_array_equal(reader.read("rgb", array, np.array([1, 6])), data[[1, 6]])
+    np.testing.assert_array_equal(reader.decode("rgb", array, 2, 7), data[2:7])
+    baseline = root.create_array(
+        "lib", shape=data.shape, chunks=(4, 6, 5, 3), dtype=data.dtype,
+        serializer=_library_sharding(), compressors=None,
+    )  # fmt: skip
+    assert type(SyncChunkDecoder.of(baseline)).__name__ == "ShardedChunkDecoder"
