@@ -224,9 +224,10 @@ class StoreWriting:
         for path, value in arrays.items():
             _write_rows(self._arrays[path], rows, value)
         self._reader.clear()
-        if self._cached is not None:
-            given = {p: self._as_given(p, v) for p, v in arrays.items()}
-            self._cached[torch.as_tensor(rows)] = _to_tensordict(given, (len(rows),))
+        if self._cached is not None:  # torch leaves which of two writes of a row wins open
+            order, source = _last_write_of_each_row(rows)
+            given = {p: self._as_given(p, v[source]) for p, v in arrays.items()}
+            self._cached[torch.as_tensor(order)] = _to_tensordict(given, (len(order),))
         self._bump_mutation_revision()
 
     def _empty(self) -> None:
@@ -255,13 +256,19 @@ def _write_rows(array: zarr.Array, rows: np.ndarray, value: np.ndarray) -> None:
     """``array[rows] = value`` by runs of consecutive rows (Zarr 3.1 cannot write a sharded
     array by an integer selection); a row given twice keeps its last value, as NumPy does."""
     value = np.broadcast_to(value, (len(rows), *array.shape[1:]))
-    last = {int(row): i for i, row in enumerate(rows.tolist())}
-    order = np.array(sorted(last), dtype=np.int64)
-    source = np.array([last[r] for r in order.tolist()], dtype=np.int64)
+    order, source = _last_write_of_each_row(rows)
     breaks = np.flatnonzero(np.diff(order) != 1) + 1
     for run, taken in zip(np.split(order, breaks), np.split(source, breaks), strict=True):
         if len(run):
             array[int(run[0]) : int(run[-1]) + 1] = value[taken]
+
+
+def _last_write_of_each_row(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The distinct ``rows`` ascending, and for each the position of its last occurrence in
+    ``rows``: a row given twice keeps its last value, as NumPy's ``a[rows] = v`` does."""
+    last = {int(row): i for i, row in enumerate(rows.tolist())}
+    order = np.array(sorted(last), dtype=np.int64)
+    return order, np.array([last[r] for r in order.tolist()], dtype=np.int64)
 
 
 def _as_arrays(frames) -> dict[str, np.ndarray]:

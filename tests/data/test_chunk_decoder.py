@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import numcodecs.zarr3
 import numpy as np
 import pytest
 import zarr
 from zarr.codecs import BytesCodec, Crc32cCodec, ShardingCodec
+from zarr.codecs.numcodecs import Zlib
 from zarr.storage import MemoryStore
 
 from kstar_rl.data.chunk_cache import ChunkedReader
-from kstar_rl.data.chunk_decoder import SyncChunkDecoder
+from kstar_rl.data.chunk_decoder import ShardedChunkDecoder, SyncChunkDecoder
 from kstar_rl.data.encoding import compressors
 from kstar_rl.data.layout import StoreError
 
@@ -178,8 +178,10 @@ def test_a_shard_split_across_a_frame_is_left_to_zarr(root):
 
 
 def test_a_shard_index_whose_entries_were_swapped_is_refused_not_read_swapped(root):
-    """The index's checksum is checked: offsets that point at the wrong chunk are damage."""
+    """The decoder checks the index's checksum: offsets that point at the wrong chunk are
+    damage, named by the reader (which re-reads the chunk through Zarr for its message)."""
     array = _array(root, "rgb", np.arange(4, dtype=np.uint8)[:, None, None, None] + 1, 1, 4)
+    assert isinstance(SyncChunkDecoder.of(array), ShardedChunkDecoder)
     path = root.store.root / "rgb" / array.metadata.encode_chunk_key((0, 0, 0, 0))
     data = bytearray(path.read_bytes())
     start = len(data) - (16 * 4 + 4)  # the index: 4 (offset, size) pairs, then its CRC-32C
@@ -189,8 +191,12 @@ def test_a_shard_index_whose_entries_were_swapped_is_refused_not_read_swapped(ro
         lambda reader: reader.decode("rgb", array, 0, 4),
         lambda reader: reader.read("rgb", array, np.array([0])),
     ):
-        with pytest.raises(StoreError, match=r"(?i)stored and computed checksums? do not match"):
+        named = r"chunk 0 \(rows \[0, 1\)\) cannot be decoded"
+        with pytest.raises(StoreError, match=named) as caught:
             read(ChunkedReader(1 << 20, source="store.zarr"))
+        assert "the shard index's stored and computed checksums do not match" in str(
+            caught.value.__cause__
+        )
 
 
 def _library_sharding(**changed):
@@ -211,7 +217,7 @@ def _library_sharding(**changed):
         {"index_location": "start"},
         {"index_codecs": [BytesCodec()]},  # no checksum
         {"index_codecs": [BytesCodec(endian="big"), Crc32cCodec()]},
-        {"codecs": [BytesCodec(), numcodecs.zarr3.Zlib()]},  # decodes asynchronously only
+        {"codecs": [BytesCodec(), Zlib()]},  # decodes asynchronously only
     ],
     ids=["index first", "index without checksum", "big-endian index", "async codec"],
 )

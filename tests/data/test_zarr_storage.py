@@ -242,18 +242,21 @@ def test_in_place_overwrite_of_rows(store_path):
         storage.set(list(range(10, 21))[:1] + list(range(12, 20)), row)  # the first five named
 
 
-def test_an_in_place_write_of_scattered_and_repeated_rows_lands_row_for_row(store_path):
+@pytest.mark.parametrize("cache", [False, True])
+def test_an_in_place_write_of_scattered_and_repeated_rows_lands_row_for_row(store_path, cache):
     """Rows written in place by runs of consecutive rows: every run lands where it belongs,
-    and a row given twice keeps its last value (NumPy's rule)."""
+    and a row given twice keeps its last value (NumPy's rule), on disk and in the in-memory
+    copy alike."""
     rng = np.random.default_rng(12)
-    storage = _write(store_path, [synthetic_episode(rng, 12)])
+    storage = _write(store_path, [synthetic_episode(rng, 12)], cache=cache)
     expected = storage.get(slice(None))["joint_pos"].numpy().copy()
-    rows = np.array([9, 1, 2, 5, 7, 8, 2])
+    rows = np.array([2, 9, 1, 2, 5, 7, 8, 2])
     values = storage.get(rows).exclude("episode")
-    values["joint_pos"] = torch.arange(7, dtype=torch.float32)[:, None].expand(7, 4).clone()
+    values["joint_pos"] = torch.arange(8, dtype=torch.float32)[:, None].expand(8, 4).clone()
     storage.set(rows, values)
-    for row, value in zip(rows, range(7), strict=True):
-        expected[row] = value  # the second write of row 2 wins
+    for row, value in zip(rows, range(8), strict=True):
+        expected[row] = value  # the third write of row 2 wins
+    assert expected[2, 0] == 7
     for reader in (storage, ZarrStorage(store_path)):
         np.testing.assert_array_equal(reader.get(slice(None))["joint_pos"].numpy(), expected)
 
@@ -373,13 +376,16 @@ def test_empty_deletes_every_episode_of_a_writable_store_only(store_path):
     with pytest.raises(StoreError, match=r"demos\.zarr' is open read-only"):
         TensorDictReplayBuffer(storage=ZarrStorage(store_path), collate_fn=already_batched).empty()
     for cache in (True, False):
+        shutil.rmtree(store_path)
+        _write(store_path, [synthetic_episode(rng, n) for n in (6, 4)])  # each mode from two
         storage = ZarrStorage(store_path, mode="a", cache=cache)
+        assert len(storage) == 10
         TensorDictReplayBuffer(storage=storage, collate_fn=already_batched).empty()
         for reader in (storage, ZarrStorage(store_path)):
             assert (len(reader), reader.n_episodes, len(reader.keyframes())) == (0, 0, 0)
             assert reader.episode_seeds.tolist() == []
         assert storage.append_episode(synthetic_episode(rng, 3), keyframes=[2], seed=5) == 0
-        assert storage[:]["joint_pos"].shape == (3, 4)  # the in-memory copy follows
+        assert storage[:]["joint_pos"].shape == (3, 4)  # the copy or the lazy read follows
         assert storage.keyframes(0).tolist() == [2] and storage.episode_seeds.tolist() == [5]
         assert storage.episode_ends.dtype == storage.keyframes().dtype == np.int64
         again = ZarrStorage(store_path)
@@ -486,7 +492,7 @@ def test_reads_a_diffusion_policy_zarr2_store(tmp_path):
     rng = np.random.default_rng(8)
     action = rng.normal(size=(30, 2)).astype(np.float32)
     image = rng.integers(0, 255, (30, 16, 16, 3), dtype=np.uint8)
-    image[5] = 0  # equal to the fill value: Zarr writes no chunk for it, as DP's writers do
+    image[5] = 0  # equal to the fill value: not written (a store whose writer skipped it)
     data = root.require_group("data")
     data.create_array(
         "action",
@@ -495,13 +501,17 @@ def test_reads_a_diffusion_policy_zarr2_store(tmp_path):
         chunks=(10, 2),
         compressors=numcodecs.Blosc("zstd"),
     )[:] = action
-    data.create_array("img", shape=image.shape, dtype="uint8", chunks=(1, 16, 16, 3))[:] = image
+    img = data.create_array(
+        "img", shape=image.shape, dtype="uint8", chunks=(1, 16, 16, 3), fill_value=0,
+        config={"write_empty_chunks": False},
+    )  # fmt: skip
+    img[:] = image
     root.require_group("meta").create_array("episode_ends", data=np.array([12, 30]), chunks=(2,))
     storage = ZarrStorage(path)
     assert storage.foreign and storage.n_episodes == 2 and len(storage) == 30
     np.testing.assert_array_equal(storage.get(slice(None))["action"].numpy(), action)
     np.testing.assert_array_equal(storage.get([29])["img"].numpy(), image[[29]])
-    assert not (Path(path) / "data" / "img" / "5.0.0.0").exists()
+    assert not (Path(path) / "data" / "img" / img.metadata.encode_chunk_key((5, 0, 0, 0))).exists()
     assert storage.verify() == []  # an absent chunk of a foreign store is its fill value
     assert storage.get([5])["img"].sum() == 0
     assert storage.frame_dtype("action") == np.float32 and storage.frame_dtype("img") == np.uint8
@@ -543,6 +553,8 @@ def test_a_pickled_store_carries_no_data_and_contains_every_valid_row(store_path
         storage = ZarrStorage(store_path, cache=cache)
         storage.get(slice(0, 70))  # the in-memory copy holds every frame; the lazy reader
         # has decoded chunks (the frames' images alone are 13 KiB)
+        held = storage._cached.bytes() if cache else storage._reader.cached_bytes
+        assert held > 4096
         assert len(pickle.dumps(storage)) < 4096
     assert storage.contains(-70) and not storage.contains(-71) and not storage.contains(70)
     rows = storage.contains(torch.tensor([-71, -70, 0, 69, 70]))
@@ -602,12 +614,15 @@ def test_keyframes_are_recomputable_and_rewrites_survive_interruption(store_path
             np.testing.assert_array_equal(store.keyframes(k), expected[k] + 40 * k)
             assert store.keyframes(k).dtype == np.int64
     # a rewrite killed between its two writes leaves the marker: the store refuses to open
+    writer = ZarrStorage(store_path, mode="a")  # opened before the patch: only the rewrite dies
     with mock.patch.object(zarr.Array, "resize", side_effect=KeyboardInterrupt):
         with pytest.raises(KeyboardInterrupt):
-            ZarrStorage(store_path, mode="a").rewrite_keyframes(rule)
+            writer.rewrite_keyframes(rule)
     with pytest.raises(StoreError, match="keyframe rewrite was interrupted"):
         ZarrStorage(store_path)
     ZarrStorage(store_path, mode="a")  # redoes it
+    for k in range(3):
+        np.testing.assert_array_equal(ZarrStorage(store_path).keyframes(k), expected[k] + 40 * k)
     # an interrupted rewrite: the marker is left in the attributes
     root = zarr.open_group(store_path, mode="a")
     info = dict(root.attrs[layout.ATTRIBUTES_KEY])
@@ -799,6 +814,7 @@ def test_every_refused_write_names_what_it_refused_and_lands_nothing(store_path,
     with pytest.raises(StoreError, match="must be a TensorDict or a mapping, got <class 'list'>"):
         storage.append_episode([1, 2], keyframes=[])
     frames = storage.get(slice(0, 3)).exclude("episode")
+    storage.statistics()  # stored: a refused in-place write must keep them
     with pytest.raises(StoreError, match=r"cannot write across the end of the store \(10 rows\)"):
         storage.set(slice(8, 11), frames)
     with pytest.raises(StoreError, match="data holds 3 rows, the cursor names 2"):
@@ -807,6 +823,7 @@ def test_every_refused_write_names_what_it_refused_and_lands_nothing(store_path,
         StoreError, match=r"continue the store at 10 contiguously .*got \[11, 12, 13\]"
     ):
         storage.set(slice(11, 14), frames)
+    assert ZarrStorage(store_path)._info["statistics"]  # no refused write dropped them
     with pytest.raises(
         StoreError, match=r"attributes \['format_version', 'keys', 'statistics'\] are managed"
     ):
