@@ -239,6 +239,8 @@ class StoreWriting:
         self._keyframes = np.zeros(0, dtype=np.int64)
         self._keyframe_ends = np.zeros(0, dtype=np.int64)
         self._length = 0
+        # the commit point first: a kill after it leaves an empty store, not ends past the rows
+        self._meta[layout.EPISODE_ENDS].resize((0,))
         self._drop_uncommitted()
         self._cached = self._read_all() if self.cache else None
         self._bump_mutation_revision()

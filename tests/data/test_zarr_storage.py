@@ -394,6 +394,31 @@ def test_empty_deletes_every_episode_of_a_writable_store_only(store_path):
         )  # fmt: skip
 
 
+def test_an_empty_killed_halfway_leaves_an_empty_store_that_takes_new_episodes(store_path):
+    """``meta/episode_ends`` is the commit point of emptying too: it is cut first, so a kill
+    while the other arrays shrink leaves a store that opens empty, never one whose episode
+    ends point past its rows."""
+    rng = np.random.default_rng(19)
+    storage = _write(store_path, [synthetic_episode(rng, n) for n in (6, 4)])
+    real, calls = zarr.Array.resize, []
+
+    def first_then_dies(array, *args, **kwargs):
+        calls.append(array.path)
+        if len(calls) > 1:
+            raise KeyboardInterrupt
+        return real(array, *args, **kwargs)
+
+    with mock.patch.object(zarr.Array, "resize", first_then_dies):
+        with pytest.raises(KeyboardInterrupt):
+            TensorDictReplayBuffer(storage=storage, collate_fn=already_batched).empty()
+    assert calls[0] == "meta/episode_ends"
+    reader = ZarrStorage(store_path)
+    assert (len(reader), reader.n_episodes) == (0, 0)
+    writer = ZarrStorage(store_path, mode="a")
+    assert writer.append_episode(synthetic_episode(rng, 3), keyframes=[2], seed=4) == 0
+    assert len(ZarrStorage(store_path)) == 3 and ZarrStorage(store_path).verify() == []
+
+
 def test_frame_shapes_and_dtypes_are_as_appended(store_path):
     rng = np.random.default_rng(18)
     frames = synthetic_episode(rng, 5)
