@@ -388,6 +388,7 @@ def test_empty_deletes_every_episode_of_a_writable_store_only(store_path):
         assert storage[:]["joint_pos"].shape == (3, 4)  # the copy or the lazy read follows
         assert storage.keyframes(0).tolist() == [2] and storage.episode_seeds.tolist() == [5]
         assert storage.episode_ends.dtype == storage.keyframes().dtype == np.int64
+        assert storage.episode_seeds.dtype == np.int64
         again = ZarrStorage(store_path)
         assert (len(again), again.episode_seeds.tolist(), again.keyframes().tolist()) == (
             3, [5], [2],
