@@ -242,6 +242,33 @@ def test_in_place_overwrite_of_rows(store_path):
         storage.set(list(range(10, 21))[:1] + list(range(12, 20)), row)  # the first five named
 
 
+def test_every_index_kind_reads_alike_at_its_bounds_in_both_read_modes(store_path, tmp_path):
+    """Integer tensors at -n and n - 1 (refused past them), a reversed list of every row (not
+    the whole store in order), a slice past the end (cut, as Python's), a whole-store
+    rewrite by ``slice(None)``, and a one-frame store's row -1."""
+    rng = np.random.default_rng(20)
+    cached = _write(store_path, [synthetic_episode(rng, 7)], cache=True)
+    lazy = ZarrStorage(store_path)
+    expected = lazy.get(slice(None))["joint_pos"]
+    backwards = list(range(7))[::-1]
+    for reader in (cached, lazy):
+        assert torch.equal(reader.get(torch.tensor([-7, 6]))["joint_pos"], expected[[0, 6]])
+        for outside in (7, -8):
+            with pytest.raises(IndexError, match="out of range"):
+                reader.get(torch.tensor([0, outside]))
+        assert torch.equal(reader.get(backwards)["joint_pos"], expected.flip(0))
+        assert torch.equal(
+            reader.get(np.array(backwards))["episode"], torch.zeros(7, dtype=torch.int64)
+        )
+        assert torch.equal(reader.get(slice(0, 12))["joint_pos"], expected)
+    rewrite = cached.get(slice(None)).exclude("episode")
+    rewrite["joint_pos"] += 1.0
+    cached.set(slice(None), rewrite)
+    assert torch.equal(ZarrStorage(store_path).get(slice(None))["joint_pos"], expected + 1.0)
+    one = _write(str(tmp_path / "one.zarr"), [synthetic_episode(rng, 1)], cache=True)
+    assert torch.equal(one.get(torch.tensor([-1]))["joint_pos"], one.get(0)["joint_pos"][None])
+
+
 @pytest.mark.parametrize("cache", [False, True])
 def test_an_in_place_write_of_scattered_and_repeated_rows_lands_row_for_row(store_path, cache):
     """Rows written in place by runs of consecutive rows: every run lands where it belongs,
