@@ -261,6 +261,8 @@ def test_every_index_kind_reads_alike_at_its_bounds_in_both_read_modes(store_pat
             reader.get(np.array(backwards))["episode"], torch.zeros(7, dtype=torch.int64)
         )
         assert torch.equal(reader.get(slice(0, 12))["joint_pos"], expected)
+        column = reader.get(np.arange(7).reshape(7, 1))  # every row in order, another shape
+        assert column["joint_pos"].shape == (7, 1, 4) and column["episode"].shape == (7, 1)
     rewrite = cached.get(slice(None)).exclude("episode")
     rewrite["joint_pos"] += 1.0
     cached.set(slice(None), rewrite)
