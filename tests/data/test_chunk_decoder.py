@@ -133,7 +133,8 @@ def test_zarrs_own_path_is_kept_where_the_decoder_does_not_apply(tmp_path):
 
 def test_the_librarys_chain_and_any_other_decode_alike(root):
     """The library's bytes -> Blosc -> CRC-32C chain is decoded in one step, another chain
-    (Zarr's default zstd, no checksum; big-endian bytes) through the codecs: both as Zarr."""
+    (Zarr's default zstd, no checksum; big-endian bytes; a transpose) through the codecs: all
+    as Zarr."""
     data = np.random.default_rng(1).random((9, 4, 3)).astype(np.float32)
     ours = _array(root, "depth", data, 2)
     default = root.create_array("plain", shape=data.shape, chunks=(2, 4, 3), dtype=data.dtype)
@@ -142,10 +143,15 @@ def test_the_librarys_chain_and_any_other_decode_alike(root):
         serializer=zarr.codecs.BytesCodec(endian="big"),
         compressors=compressors("depth", data.dtype, data.shape[1:]),
     )  # fmt: skip
-    default[:], big[:] = data, data
-    direct = [SyncChunkDecoder.of(a)._blosc_with_checksum for a in (ours, default, big)]
-    assert direct == [True, False, False]
-    for array in (ours, default, big):
+    transposed = root.create_array(
+        "transposed", shape=data.shape, chunks=(2, 4, 3), dtype=data.dtype,
+        filters=[zarr.codecs.TransposeCodec(order=(0, 2, 1))],
+    )  # fmt: skip  # an array-to-array codec: the chain's first step, in its own spec
+    default[:], big[:], transposed[:] = data, data, data
+    arrays = (ours, default, big, transposed)
+    direct = [SyncChunkDecoder.of(a)._blosc_with_checksum for a in arrays]
+    assert direct == [True, False, False, False]
+    for array in arrays:
         decoder = SyncChunkDecoder.of(array)
         decoded = np.concatenate([decoder.chunk(c) for c in range(5)])
         np.testing.assert_array_equal(decoded, data)
