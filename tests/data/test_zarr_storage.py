@@ -688,6 +688,13 @@ def test_keyframes_are_recomputable_and_rewrites_survive_interruption(store_path
     ZarrStorage(store_path, mode="a")  # redoes it
     repaired = ZarrStorage(store_path)
     np.testing.assert_array_equal(repaired.keyframes(1), expected[1] + 40)
+    later = episodes[0]  # appended without keyframes: found by the store's own rule
+    assert ZarrStorage(store_path, mode="a").append_episode(later) == 3
+    np.testing.assert_array_equal(ZarrStorage(store_path).keyframes(3), expected[0] + 120)
+    assert not np.array_equal(
+        expected[0],
+        discover_keyframes(later["joint_vel"], later["joint_pos"], later["gripper_command"]),
+    )  # the default rule finds others
 
 
 def test_keyframes_cannot_be_discovered_without_the_dense_data_the_rule_reads(store_path):
